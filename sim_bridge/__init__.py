@@ -8,9 +8,13 @@ Modules
 ``scene``       the scene YAML (robot, markers, rig, lighting, tasks): :func:`~sim_bridge.scene.load_scene`.
 ``rig``         the stereo rig from physical parameters; pinhole cameras, 3x4 matrices, OpenGL matrices.
 ``kinematics``  double-precision URDF forward kinematics (the markers' ground truth).
-``world``       :class:`~sim_bridge.world.StereoArmWorld`: kinematic joint control (velocity hold,
-                trajectories), fixed-step time, rendering (optionally the right camera in a helper
-                process), analytic projections and ideal features, occluder boxes. No ROS.
+``world``       :class:`~sim_bridge.world.StereoArmWorld`: the thin world composing the parts below;
+                fixed-step time, analytic projections and ideal features. No ROS.
+``joint_control``  kinematic joint control at a fixed physics step (velocity hold, trajectories).
+``trajectory``  joint trajectory references (linear / cubic Hermite), their points checked.
+``robot_body``  the robot's URDF and marker spheres in PyBullet; joint limits from URDF and scene.
+``obstacles``   visual-only boxes (occluders), mirrored into the render helper.
+``rendering``   the stereo pair by TinyRenderer, segmentation masks, the helper for the right camera.
 ``evaluation``  exact image Jacobian, Cramér–Rao bound of the joints, tool pose error, feature errors.
 ``messages``    ground-truth messages (camera_info with the world P, marker positions).
 ``sim_node``    the ROS node ``stereo_arm_sim`` (executable ``sim_node``) wrapping one world.
@@ -19,7 +23,7 @@ Modules
 ``study``       the paper's reproduction study (section 6), offline: acquisition, calibration,
                 teaching by showing, servoing with every method, evaluation against the truth and
                 the Cramér–Rao bound; report and figures.
-``_render_worker``  the helper process that renders the right camera (``parallel=True``).
+``_render_worker``  the helper process that renders the right camera (``parallel=True``): both sides.
 
 Shipped scenes: ``config/scene_puma.yaml`` (the paper's set-up, default), ``config/scene_kuka.yaml``
 (pybullet_data's KUKA iiwa, 7R, meshes), ``config/scene_prismatic.yaml`` (7 joints, 2 prismatic).

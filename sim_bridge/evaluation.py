@@ -4,8 +4,9 @@
   by central differences of the analytic projections; rows per marker as in
   :meth:`projective_servo.model.ProjectiveModel.image_jacobian`.
 * :func:`joint_error_bound` — the Cramér–Rao bound std(q_k) >= sigma sqrt(((J^T J)^-1)_kk) of the
-  configuration given ``frames`` stereo frames with Gaussian pixel noise sigma (see
-  /work/shared/notes/servo-accuracy.md): what a servo's final accuracy should be judged against.
+  configuration given ``frames`` stereo frames with independent Gaussian pixel noise sigma (the
+  inverse Fisher information of the linearised projections): what a servo's final accuracy should
+  be judged against.
 * :func:`tool_pose_error` — metric distance between the tool frames at two configurations.
 * :func:`feature_errors` — per-marker pixel errors of a measured frame against the truth.
 """
@@ -21,20 +22,8 @@ from .world import StereoArmWorld
 __all__ = ['feature_errors', 'joint_error_bound', 'tool_pose_error', 'true_image_jacobian']
 
 
-def _at(world: StereoArmWorld, q):
-    """Context-free evaluation at q: returns a restore function (state and commands are kept)."""
-    saved = (world._q.copy(), world._velocity.copy(), world._cmd_velocity.copy(), world._trajectory)
-    world._q = np.asarray(q, dtype=float).copy()
-    world._synced = False
-
-    def restore():
-        world._q, world._velocity, world._cmd_velocity, world._trajectory = saved
-        world._synced = False
-    return restore
-
-
-def _stack(world: StereoArmWorld, markers) -> np.ndarray:
-    m = world.marker_positions()[markers]
+def _stack(world: StereoArmWorld, q, markers) -> np.ndarray:
+    m = world.marker_positions(q)[markers]
     left, right = world.cameras[0].project(m, clip=False), world.cameras[1].project(m, clip=False)
     return np.hstack([left, right]).reshape(-1)
 
@@ -42,26 +31,18 @@ def _stack(world: StereoArmWorld, markers) -> np.ndarray:
 def true_image_jacobian(world: StereoArmWorld, q, markers=None, eps: float = 1e-6) -> np.ndarray:
     """Exact image Jacobian (4 * len(markers), n) at q: rows (u_l, v_l, u_r, v_r) per marker.
 
-    Central differences with step ``eps`` (rad or m) of the pinhole projections; the world's state is
-    left as it was. ``markers``: indices into the scene's marker list (default: all).
+    Central differences with step ``eps`` (rad or m) of the pinhole projections (the world's state is
+    not touched). ``markers``: indices into the scene's marker list (default: all).
     """
     q = np.asarray(q, dtype=float).reshape(-1)
     if q.shape != (world.n_joints,) or not np.isfinite(q).all():
         raise InputError(f'true_image_jacobian: q must be {world.n_joints} finite values')
     markers = np.arange(world.n_markers) if markers is None else np.asarray(markers, dtype=int)
     J = np.empty((4 * len(markers), world.n_joints))
-    restore = _at(world, q)
-    try:
-        for k in range(world.n_joints):
-            dq = np.zeros(world.n_joints)
-            dq[k] = eps
-            world._q, world._synced = q + dq, False
-            plus = _stack(world, markers)
-            world._q, world._synced = q - dq, False
-            minus = _stack(world, markers)
-            J[:, k] = (plus - minus) / (2 * eps)
-    finally:
-        restore()
+    for k in range(world.n_joints):
+        dq = np.zeros(world.n_joints)
+        dq[k] = eps
+        J[:, k] = (_stack(world, q + dq, markers) - _stack(world, q - dq, markers)) / (2 * eps)
     return J
 
 
@@ -78,13 +59,7 @@ def joint_error_bound(world: StereoArmWorld, q, sigma: float, markers=None, fram
 
 def tool_pose_error(world: StereoArmWorld, q, q_ref) -> tuple[float, float]:
     """(translation metres, rotation degrees) between the tool frames at q and at q_ref."""
-    poses = []
-    for value in (q, q_ref):
-        restore = _at(world, np.asarray(value, dtype=float).reshape(-1))
-        try:
-            poses.append(world.tool_pose())
-        finally:
-            restore()
+    poses = [world.tool_pose(np.asarray(value, dtype=float).reshape(-1)) for value in (q, q_ref)]
     (p0, R0), (p1, R1) = poses
     cos = np.clip((np.trace(R0.T @ R1) - 1.0) / 2.0, -1.0, 1.0)
     return float(np.linalg.norm(p0 - p1)), float(np.degrees(np.arccos(cos)))

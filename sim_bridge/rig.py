@@ -14,7 +14,7 @@ Conventions
 The OpenGL projection handed to PyBullet's TinyRenderer is derived from ``K`` exactly, including the
 renderer's pixel-centre convention: TinyRenderer puts pixel centres on integer window coordinates and
 flips rows as ``row = H - 1 - y_window``, so the principal-point term of the v row uses ``cy + 1``
-(see /work/shared/notes/simulator-measurements.md; ``test_render_geometry`` checks it).
+(``test_render_geometry`` checks it against the analytic projections).
 """
 from __future__ import annotations
 

@@ -53,8 +53,8 @@ def puma():
 
 def _link_origins(world):
     """World positions of every link frame of the robot, by link name, from PyBullet's link states."""
-    world._sync()
-    c, body = world._client, world._body
+    world.body.show(world.joint_positions())
+    c, body = world._client, world.body.uid
     out = {}
     for j in range(pb.getNumJoints(body, physicsClientId=c)):
         name = pb.getJointInfo(body, j, physicsClientId=c)[12].decode()
