@@ -17,7 +17,8 @@ from pathlib import Path
 
 from .resources import config_file
 
-__all__ = ['NodeSpec', 'NodeProcess', 'Launcher', 'NODE_MODULES', 'ros_value']
+__all__ = ['NodeSpec', 'NodeProcess', 'Launcher', 'NODE_MODULES', 'ros_value', 'default_params_file',
+           'node_parameters']
 
 #: executable -> (module, node name)
 NODE_MODULES = {
@@ -41,6 +42,31 @@ def ros_value(value) -> str:
     return repr(value)
 
 
+def default_params_file(executable: str) -> Path | None:
+    """``config/<executable>.yaml`` (installed share or source tree), or None when none is shipped."""
+    try:
+        return config_file(f'{executable}.yaml')
+    except FileNotFoundError:
+        return None
+
+
+def node_parameters(executable: str, overrides: dict | None = None, extra_files=()) -> list:
+    """The ``parameters`` of a launch_ros ``Node``: the node's file, ``extra_files``, then ``overrides``.
+
+    ROS applies them in this order, a later one winning: ``config/<executable>.yaml``, each of
+    ``extra_files`` (a robot profile, a tracker set-up; empty strings are left out), then the dict.
+    Raises FileNotFoundError naming an extra file that does not exist.
+    """
+    files = [default_params_file(executable)]
+    for extra in extra_files:
+        if extra:
+            path = Path(extra).expanduser()
+            if not path.is_file():
+                raise FileNotFoundError(f'{executable}: parameter file {extra!r} not found')
+            files.append(path.resolve())
+    return [str(f) for f in files if f is not None] + ([dict(overrides)] if overrides else [])
+
+
 @dataclass
 class NodeSpec:
     """One node to run: its executable name, parameter overrides, and the YAML file to load."""
@@ -53,12 +79,7 @@ class NodeSpec:
     def command(self) -> list[str]:
         module, _ = NODE_MODULES[self.executable]
         args = [sys.executable, '-m', module, '--ros-args']
-        params_file = self.params_file
-        if params_file is None:
-            try:
-                params_file = config_file(f'{self.executable}.yaml')
-            except FileNotFoundError:
-                params_file = None
+        params_file = self.params_file if self.params_file is not None else default_params_file(self.executable)
         if params_file is not None:
             args += ['--params-file', str(params_file)]
         for name, value in self.parameters.items():

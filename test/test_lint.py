@@ -11,7 +11,7 @@ CORE = ['projective_servo/' + name for name in (
 
 
 def test_ruff_is_clean():
-    out = subprocess.run([sys.executable, '-m', 'ruff', 'check', 'projective_servo', 'sim_bridge', 'test',
+    out = subprocess.run([sys.executable, '-m', 'ruff', 'check', 'projective_servo', 'sim_bridge', 'launch', 'test',
                           'benchmarks'], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
 

@@ -49,15 +49,19 @@ def test_package_xml_is_valid_format_3():
     assert {'python3-pytest'} <= {d.name for d in pkg.test_depends}
 
 
-#: import name -> (rosdep key in package.xml, PyPI name in requirements.txt)
+#: import name -> (rosdep key in package.xml or None where rosdistro has none, PyPI name in requirements.txt);
+#: the keys are rosdistro's rosdep/python.yaml (doc/real_arm.md, "Dependencies")
 THIRD_PARTY = {
     'numpy': ('python3-numpy', 'numpy'), 'scipy': ('python3-scipy', 'scipy'),
     'cv2': ('python3-opencv', 'opencv-python-headless'), 'yaml': ('python3-yaml', 'pyyaml'),
     'matplotlib': ('python3-matplotlib', 'matplotlib'), 'pybullet': ('python3-pybullet-pip', 'pybullet'),
-    'pybullet_data': ('python3-pybullet-pip', 'pybullet'), 'mcap': ('python3-mcap-pip', 'mcap'),
-    'mcap_ros2': ('python3-mcap-ros2-support-pip', 'mcap-ros2-support'),
-    'rosbags': ('python3-rosbags-pip', 'rosbags'), 'threadpoolctl': ('python3-threadpoolctl', 'threadpoolctl'),
+    'pybullet_data': ('python3-pybullet-pip', 'pybullet'), 'mcap': (None, 'mcap'),
+    'mcap_ros2': ('mcap-ros2-support', 'mcap-ros2-support'),
+    'rosbags': ('python3-rosbags-pip', 'rosbags'), 'threadpoolctl': (None, 'threadpoolctl'),
 }
+#: rosdep keys whose installer is pip: refused by Ubuntu 24.04's system Python (PEP 668), so the README
+#: skips them in rosdep and pip-installs requirements.txt into the workspace's venv instead
+PIP_KEYS = {'python3-pybullet-pip', 'python3-rosbags-pip', 'mcap-ros2-support'}
 
 
 def test_third_party_imports_are_declared_twice():
@@ -74,7 +78,7 @@ def test_third_party_imports_are_declared_twice():
     assert not unknown, f'imports not mapped to a rosdep key and a pip name: {sorted(unknown)}'
     for module in foreign:
         key, name = THIRD_PARTY[module]
-        assert key in exec_deps, f'{module}: {key} missing from package.xml'
+        assert key is None or key in exec_deps, f'{module}: {key} missing from package.xml'
         assert name in pip, f'{module}: {name} missing from requirements.txt'
 
 
@@ -104,7 +108,7 @@ def colcon_install(tmp_path_factory):
     src.mkdir(parents=True)
     for name in ('package.xml', 'setup.py', 'setup.cfg'):
         shutil.copy(REPO / name, src / name)
-    for name in ('resource', 'config', 'projective_servo', 'sim_bridge'):
+    for name in ('resource', 'config', 'launch', 'projective_servo', 'sim_bridge'):
         shutil.copytree(REPO / name, src / name, ignore=ignore)
     colcon = [sys.executable, '-m', 'colcon']
     env = dict(os.environ, COLCON_HOME=str(ws / '.colcon'))
@@ -130,6 +134,8 @@ def test_install_layout(colcon_install):
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'projective_servo').is_file()
     installed = {p.name for p in (share / 'config').iterdir()}
     assert installed == {p.name for p in (REPO / 'config').iterdir() if p.suffix in ('.yaml', '.xml')}
+    launch = {p.name for p in (share / 'launch').iterdir()}
+    assert launch == {p.name for p in (REPO / 'launch').glob('*.launch.py')} and len(launch) >= 2
 
 
 def test_installed_tool_runs_and_finds_its_share(colcon_install):
@@ -145,3 +151,35 @@ def test_installed_tool_runs_and_finds_its_share(colcon_install):
     where = subprocess.run([sys.executable, '-c', 'import projective_servo.resources as r; print(r.config_dir())'],
                            env=env, capture_output=True, text=True, cwd=ws, timeout=60)
     assert where.stdout.strip() == str(prefix / 'share' / 'projective_servo' / 'config'), where.stderr
+
+
+def _readme_real_ros_commands() -> list:
+    """The shell lines of the README's real-ROS section (continuations joined)."""
+    text = (REPO / 'README.md').read_text()
+    section = text[text.index('## With a real ROS 2 Jazzy install'):]
+    section = section[:section.index('\n## ', 3)]
+    blocks = section.split('```sh\n')[1:]
+    lines = [b.split('```')[0].replace('\\\n', ' ') for b in blocks]
+    return [' '.join(line.split()) for block in lines for line in block.splitlines()]
+
+
+def test_package_xml_keys_resolve_and_the_readme_installs_the_rest():
+    """rosdep sees only keys rosdistro has; its pip keys are skipped and pip-installed in the venv."""
+    from catkin_pkg.package import parse_package
+    pkg = parse_package(str(REPO / 'package.xml'))
+    exec_deps = {d.name for d in pkg.exec_depends}
+    assert {'launch', 'launch_ros'} <= exec_deps
+    third_party = {key for key, _ in THIRD_PARTY.values() if key}
+    ros = {d for d in exec_deps if d.endswith(('_msgs', '_srvs', '_interfaces'))
+           or d in ('rclpy', 'ament_index_python', 'launch', 'launch_ros')}
+    assert exec_deps - ros == third_party, f'keys with no import behind them: {sorted(exec_deps - ros - third_party)}'
+    commands = _readme_real_ros_commands()
+    rosdep = next(c for c in commands if c.startswith('rosdep install'))
+    skipped = set(rosdep.split('--skip-keys')[1].strip().strip('"').split('"')[0].split())
+    assert skipped == PIP_KEYS == {k for k in third_party if k.endswith('-pip') or k == 'mcap-ros2-support'}
+    venv = next(i for i, c in enumerate(commands) if 'venv --system-site-packages' in c)
+    assert 'COLCON_IGNORE' in commands[venv] and 'source .venv/bin/activate' in commands[venv]
+    pip = next(i for i, c in enumerate(commands) if c.startswith('pip install'))
+    assert venv < pip and '-r src/projective_servo/requirements.txt' in commands[pip] and '"numpy<2"' in commands[pip]
+    build = next(i for i, c in enumerate(commands) if 'colcon build' in c)
+    assert pip < build and commands[build].startswith('python -m colcon build'), commands[build]

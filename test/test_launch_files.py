@@ -1,0 +1,195 @@
+"""The launch files under launch/, checked without the launch packages (no wheels exist for them here).
+
+Two readings: the source as an AST (the executables exist in setup.py, every LaunchConfiguration
+names a declared argument, defaults are among the choices), and an execution of each file's
+``generate_launch_description`` and OpaqueFunction against a recording double of the few launch
+and launch_ros classes the files use, for the default arguments and every choice: each node started
+is a console script with its config file, and every parameter file handed to it exists.
+"""
+import ast
+import importlib.util
+import itertools
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from projective_servo import topics
+from projective_servo.launching import NODE_MODULES
+
+REPO = Path(__file__).resolve().parent.parent
+LAUNCH_FILES = sorted((REPO / 'launch').glob('*.launch.py'))
+#: the launch API the files may use (the recording double below implements exactly these)
+LAUNCH_API = {'LaunchDescription', 'DeclareLaunchArgument', 'OpaqueFunction', 'LaunchConfiguration', 'Node'}
+
+
+def _console_scripts() -> set:
+    tree = ast.parse((REPO / 'setup.py').read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Dict):
+            keys = [k.value if isinstance(k, ast.Constant) else None for k in node.keys]
+            if 'console_scripts' in keys:
+                scripts = node.values[keys.index('console_scripts')]
+                return {s.value.split('=')[0].strip() for s in scripts.elts}
+    raise AssertionError('no console_scripts in setup.py')
+
+
+def _calls(tree, name):
+    return [n for n in ast.walk(tree) if isinstance(n, ast.Call)
+            and getattr(n.func, 'id', getattr(n.func, 'attr', None)) == name]
+
+
+def _first_string(call):
+    assert call.args and isinstance(call.args[0], ast.Constant), ast.unparse(call)
+    return call.args[0].value
+
+
+def test_there_are_a_simulated_and_a_real_arm_launch_file():
+    assert {p.name for p in LAUNCH_FILES} == {'sim_suite.launch.py', 'servo_stack.launch.py'}
+
+
+@pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda p: p.name)
+def test_launch_source(path):
+    tree = ast.parse(path.read_text(), filename=str(path))
+    imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module
+                and n.module.split('.')[0] in ('launch', 'launch_ros') for a in n.names}
+    assert imported <= LAUNCH_API, f'{path.name} uses {sorted(imported - LAUNCH_API)}: extend the double'
+    declared = {}
+    for call in _calls(tree, 'DeclareLaunchArgument'):
+        kw = {k.arg: k.value for k in call.keywords}
+        assert 'description' in kw, f'{path.name}: argument {_first_string(call)} has no description'
+        declared[_first_string(call)] = kw
+    used = {_first_string(c) for c in _calls(tree, 'LaunchConfiguration')}
+    assert used <= set(declared), f'{path.name}: undeclared arguments {sorted(used - set(declared))}'
+    assert set(declared) <= used, f'{path.name}: arguments never used {sorted(set(declared) - used)}'
+    scripts = _console_scripts()
+    for call in _calls(tree, 'Node'):
+        kw = {k.arg: k.value for k in call.keywords}
+        assert ast.literal_eval(kw['package']) == 'projective_servo'
+        if isinstance(kw['executable'], ast.Constant):
+            assert kw['executable'].value in scripts
+    for call in _calls(tree, '_node'):
+        assert _first_string(call) in scripts, f'{path.name}: {_first_string(call)} is not a console script'
+
+
+# -- a recording double of launch / launch_ros -------------------------------------------------------
+class _Recorded:
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+class _Argument(_Recorded):
+    @property
+    def name(self):
+        return self.args[0]
+
+
+class _Configuration(_Recorded):
+    def perform(self, context):
+        return context[self.args[0]]
+
+
+def _load(path, monkeypatch):
+    """Import a launch file with the double standing in for launch and launch_ros."""
+    api = {'LaunchDescription': _Recorded, 'DeclareLaunchArgument': _Argument, 'OpaqueFunction': _Recorded,
+           'LaunchConfiguration': _Configuration, 'Node': _Recorded}
+    for name, attrs in {'launch': ['LaunchDescription'], 'launch.actions': ['DeclareLaunchArgument', 'OpaqueFunction'],
+                        'launch.substitutions': ['LaunchConfiguration'], 'launch_ros': [],
+                        'launch_ros.actions': ['Node']}.items():
+        module = types.ModuleType(name)
+        for attr in attrs:
+            setattr(module, attr, api[attr])
+        monkeypatch.setitem(sys.modules, name, module)
+    spec = importlib.util.spec_from_file_location(path.stem.replace('.', '_'), path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _contexts(arguments):
+    """The defaults, then each choice of each argument with choices (the others at their defaults)."""
+    defaults = {a.name: a.kwargs['default_value'] for a in arguments}
+    yield dict(defaults)
+    for a in arguments:
+        for choice in a.kwargs.get('choices', []):
+            yield {**defaults, a.name: choice}
+
+
+def _described(path, monkeypatch):
+    description = _load(path, monkeypatch).generate_launch_description()
+    entities = description.args[0]
+    arguments = [e for e in entities if isinstance(e, _Argument)]
+    functions = [e.kwargs['function'] for e in entities if isinstance(e, _Recorded) and 'function' in e.kwargs]
+    return arguments, functions
+
+
+@pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda p: p.name)
+def test_launch_runs_for_every_choice(path, monkeypatch):
+    arguments, functions = _described(path, monkeypatch)
+    assert functions, f'{path.name}: no OpaqueFunction'
+    for a in arguments:
+        if 'choices' in a.kwargs:
+            assert a.kwargs['default_value'] in a.kwargs['choices'], a.name
+    scripts = _console_scripts()
+    seen = set()
+    for context in _contexts(arguments):
+        nodes = list(itertools.chain.from_iterable(f(context) for f in functions))
+        executables = [n.kwargs['executable'] for n in nodes]
+        assert len(set(executables)) == len(executables), executables
+        for node in nodes:
+            exe = node.kwargs['executable']
+            assert exe in scripts and node.kwargs['name'] == NODE_MODULES[exe][1]
+            files = [Path(p) for p in node.kwargs['parameters'] if isinstance(p, str)]
+            assert files and files[0] == (REPO / 'config' / f'{exe}.yaml').resolve(), (exe, files)
+            assert all(f.is_file() for f in files), (exe, files)
+            overrides = [p for p in node.kwargs['parameters'] if isinstance(p, dict)]
+            for value in itertools.chain.from_iterable(o.values() for o in overrides):
+                assert isinstance(value, (bool, int, float, str, list)), (exe, value)
+            if exe != 'sim_node':
+                assert any('use_sim_time' in o for o in overrides), f'{exe}: use_sim_time not set'
+        seen.update(executables)
+    assert {'tracker_node', 'calibrator_node', 'servo_node', 'recorder_node'} <= seen
+
+
+def _nodes_for(path, monkeypatch, **arguments):
+    declared, functions = _described(path, monkeypatch)
+    context = {**{a.name: a.kwargs['default_value'] for a in declared}, **arguments}
+    assert set(arguments) <= set(context), sorted(set(arguments) - set(context))
+    return {n.kwargs['executable']: n.kwargs for f in functions for n in f(context)}
+
+
+def test_sim_suite_takes_the_scene_joints_and_sim_time(monkeypatch):
+    nodes = _nodes_for(REPO / 'launch' / 'sim_suite.launch.py', monkeypatch,
+                       scene=str(REPO / 'config' / 'scene_kuka.yaml'), task='sweep', record='false')
+    assert 'recorder_node' not in nodes and 'tracker_node' in nodes
+    sim = nodes['sim_node']['parameters'][-1]
+    assert sim['start_task'] == 'sweep' and sim['scene'].endswith('scene_kuka.yaml')
+    calibrator = nodes['calibrator_node']['parameters'][-1]
+    assert calibrator['use_sim_time'] is True and len(calibrator['joints']) == 7
+    assert calibrator['joints'][0] == 'lbr_iiwa_joint_1'
+    ideal = _nodes_for(REPO / 'launch' / 'sim_suite.launch.py', monkeypatch, mode='ideal_features', noise='0.5')
+    assert 'tracker_node' not in ideal and ideal['sim_node']['parameters'][-1]['pixel_noise_sigma'] == 0.5
+
+
+def test_sim_suite_refuses_an_unknown_task(monkeypatch):
+    from sim_bridge.scene import SceneError
+    with pytest.raises(SceneError, match='no_such_task'):
+        _nodes_for(REPO / 'launch' / 'sim_suite.launch.py', monkeypatch, task='no_such_task')
+
+
+def test_servo_stack_remaps_the_cameras_and_adds_the_profile(monkeypatch, tmp_path):
+    profile = tmp_path / 'my_arm.yaml'
+    profile.write_text('calibrator:\n  ros__parameters:\n    joints: [a, b]\n')
+    path = REPO / 'launch' / 'servo_stack.launch.py'
+    nodes = _nodes_for(path, monkeypatch, left_image='/cam_left/image_raw', right_image='/cam_right/image_raw',
+                       robot_profile=str(profile))
+    assert 'sim_node' not in nodes and 'recorder_node' not in nodes
+    assert nodes['tracker_node']['remappings'] == [(topics.LEFT_IMAGE, '/cam_left/image_raw'),
+                                                   (topics.RIGHT_IMAGE, '/cam_right/image_raw')]
+    for exe in ('calibrator_node', 'servo_node'):
+        assert str(profile) in nodes[exe]['parameters'], exe
+        assert nodes[exe]['parameters'][-1]['use_sim_time'] is False
+    assert str(profile) not in nodes['tracker_node']['parameters']
+    with pytest.raises(FileNotFoundError, match='missing.yaml'):
+        _nodes_for(path, monkeypatch, robot_profile=str(tmp_path / 'missing.yaml'))
