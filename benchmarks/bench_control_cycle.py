@@ -1,5 +1,8 @@
 """Time one control cycle of the core: image Jacobian (eq. 46) + servo law (eq. 47), 6 joints x 7 points.
 
+The law is `projective_servo.control.servo_law`, the one `ServoController.step` runs (with the
+controller's default damping settings).
+
 Usage: python benchmarks/bench_control_cycle.py [--repeats N]
 Writes the 'control_cycle' section of BENCHMARKS.md.
 """
@@ -18,8 +21,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'test'))
 from synthetic import projective_scene  # noqa: E402
 
 from benchmarks.report import write_section  # noqa: E402
-from projective_servo.control import ServoLaw  # noqa: E402
+from projective_servo.control import servo_law  # noqa: E402
 from projective_servo.model import ProjectiveModel  # noqa: E402
+from projective_servo.servo import ServoConfig  # noqa: E402
 
 
 def main():
@@ -30,7 +34,7 @@ def main():
     P_l, P_r, G, M0, _ = projective_scene(rng)
     model = ProjectiveModel(joints=[{'name': f'j{k}', 'type': 'revolute'} for k in range(6)],
                             zero_reference=np.zeros(6), P_left=P_l, P_right=P_r, generators=G, points=M0)
-    law = ServoLaw(gain=0.3, velocity_limits=tuple([1.0] * 6))
+    cfg = ServoConfig(joints=tuple(f'j{k}' for k in range(6)), velocity_limits=1.0)
     qs = rng.uniform(-0.5, 0.5, (64, 6))
     errors = rng.normal(size=(64, 28))
     markers = list(range(7))
@@ -40,7 +44,7 @@ def main():
         t0 = time.perf_counter()
         J = model.image_jacobian(q, markers)
         t1 = time.perf_counter()
-        law(J, e)
+        servo_law(J, e, cfg.gain, cfg.singular_threshold, cfg.max_damping, cfg.velocity_limits)
         t2 = time.perf_counter()
         times['jacobian'].append(t1 - t0)
         times['law'].append(t2 - t1)
@@ -50,7 +54,7 @@ def main():
         us = np.array(ts[100:]) * 1e6
         rows.append(f'| {name} | {np.median(us):.1f} | {np.percentile(us, 90):.1f} | {np.percentile(us, 99):.1f} |')
     med = np.median(np.array(times['cycle'][100:])) * 1e6
-    body = (f'`ProjectiveModel.image_jacobian(q, 7 markers)` + `ServoLaw` (damped SVD, limits), 6 joints, '
+    body = (f'`ProjectiveModel.image_jacobian(q, 7 markers)` + `servo_law` (the controller\'s law: damped least squares, velocity limits), 6 joints, '
             f'{args.repeats} cycles after 100 warm-up cycles, one process.\n\n' + '\n'.join(rows) +
             f'\n\nTarget: median <= 100 us per cycle. Measured median: {med:.1f} us '
             f'({"met" if med <= 100 else "NOT met"}).')

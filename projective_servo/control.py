@@ -1,4 +1,18 @@
-"""The servo law of eq. (47), with damped least squares and velocity limits.
+"""The servo's control steps as pure functions: error, Jacobian, law (eq. 47), safety scales, progress.
+
+One control update of :class:`projective_servo.servo.ServoController` is a list of these steps, each
+of which a user can call, test and replace on its own (as ViSP's ``vpServo::computeError``,
+``computeInteractionMatrix``, ``computeControlLaw`` and moveit_servo's ``utils``):
+
+1. :func:`visible_markers`, :func:`image_error`, :func:`error_norms`: the error stack ``e = s - s*``;
+2. :func:`combine_jacobians`: J of eq. (46) at the current or the desired configuration, or the mean;
+3. :func:`servo_law`: ``qdot = -lambda J^+ e`` (47), damped, with the whole vector scaled to the
+   velocity limits; :class:`AdaptiveGain` for lambda;
+4. the safety scales: :func:`singularity_scaling` (with :func:`moving_toward_singularity`),
+   :func:`joint_limit_scaling`;
+5. :class:`ProgressMonitor`: convergence, divergence (:func:`diverging`) and stall.
+
+The law::
 
     qdot = -lambda J^+ (s - s*)                                               (47)
 
@@ -15,15 +29,123 @@ The whole vector is scaled to respect per-joint velocity limits, keeping its dir
 """
 from __future__ import annotations
 
+import math
+from collections import deque
 from dataclasses import dataclass
+from enum import Enum
+from itertools import pairwise
+from typing import Callable, NamedTuple
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, ProjectiveServoError
+from .features import StereoFeatures
 
-__all__ = ['ServoLaw', 'damped_pseudo_inverse', 'damped_solve', 'servo_velocity', 'scale_to_limits', 'condition_number']
+__all__ = [
+    'MIN_SLOW_DOWN',
+    'AdaptiveGain',
+    'JacobianMode',
+    'LawOutput',
+    'Progress',
+    'ProgressMonitor',
+    'Scaling',
+    'combine_jacobians',
+    'condition_number',
+    'damped_pseudo_inverse',
+    'damped_solve',
+    'diverging',
+    'error_norms',
+    'image_error',
+    'joint_limit_scaling',
+    'moving_toward_singularity',
+    'scale_to_limits',
+    'servo_law',
+    'singularity_scaling',
+    'slow_down',
+    'visible_markers',
+]
+
+#: the slowest a slow-down scales the command (at the halt threshold or margin): it reaches the halt
+#: in finite time rather than creeping toward it forever
+MIN_SLOW_DOWN = 0.1
 
 
+# -- 1. the error ---------------------------------------------------------------------------------
+def visible_markers(features: StereoFeatures, candidates) -> tuple:
+    """The ids of ``candidates`` seen in both images of ``features``, in the order of ``candidates``.
+
+    >>> f = StereoFeatures(0.0, [3, 5], [[1.0, 2.0], [np.nan, 0.0]], [[1.0, 2.0], [0.0, 0.0]])
+    >>> visible_markers(f, [5, 3, 7])
+    (3,)
+    """
+    candidates = list(candidates)
+    frame = features.select(candidates)
+    return tuple(m for m, ok in zip(candidates, frame.visible) if ok)
+
+
+def image_error(features: StereoFeatures, goal: StereoFeatures, markers) -> np.ndarray:
+    """``e = s - s*`` (4 k,) over ``markers``, stacked per marker as (u_l, v_l, u_r, v_r)."""
+    markers = list(markers)
+    return features.select(markers).stack() - goal.select(markers).stack()
+
+
+def error_norms(error) -> tuple[float, float]:
+    """(RMS, max |e|) of the error stack in px, without overflow for huge finite values.
+
+    >>> error_norms([3.0, -4.0])
+    (3.5355339059327378, 4.0)
+    """
+    x = np.asarray(error, dtype=float)
+    peak = float(np.abs(x).max()) if x.size else math.nan
+    if not peak > 0 or not math.isfinite(peak):
+        return (float(np.sqrt(np.mean(x ** 2))) if peak == 0 else peak), peak
+    return peak * float(np.sqrt(np.mean((x / peak) ** 2))), peak
+
+
+# -- 2. the Jacobian ------------------------------------------------------------------------------
+class JacobianMode(str, Enum):
+    """Where J of eq. (46) is evaluated (ViSP's ``vpServo::vpServoIteractionMatrixType``)."""
+
+    CURRENT = 'current'   #: at the measured joint values (the paper's choice)
+    DESIRED = 'desired'   #: at the goal's joint values (constant while the marker set is)
+    MEAN = 'mean'         #: the mean of both Jacobians (Malis 2004)
+
+
+def combine_jacobians(J_current, J_desired, mode) -> np.ndarray:
+    """The J the law uses: the current one, the desired one, or their mean (:class:`JacobianMode`).
+
+    ``J_desired`` may be None for the 'current' mode.
+
+    >>> combine_jacobians(np.eye(2), 3 * np.eye(2), 'mean').tolist()
+    [[2.0, 0.0], [0.0, 2.0]]
+    """
+    mode = JacobianMode(mode)
+    if mode == JacobianMode.CURRENT:
+        return np.asarray(J_current, dtype=float)
+    if J_desired is None:
+        raise InputError(f'the {mode.value!r} Jacobian needs the Jacobian at the goal')
+    if mode == JacobianMode.DESIRED:
+        return np.asarray(J_desired, dtype=float)
+    return 0.5 * (np.asarray(J_current, dtype=float) + np.asarray(J_desired, dtype=float))
+
+
+def condition_number(J, sigma=None) -> float:
+    """sigma_max / sigma_min of J (m, n); inf when rank-deficient (fewer than n singular values, or
+    sigma_min <= 1e-12 sigma_max). ``sigma``: J's singular values, if already known (no second SVD).
+
+    >>> condition_number(np.diag([4.0, 2.0])), condition_number(np.ones((2, 2)))
+    (2.0, inf)
+    """
+    n = np.shape(J)[1]
+    if sigma is None:
+        sigma = np.linalg.svd(np.asarray(J, dtype=float), compute_uv=False)
+    sigma = np.sort(np.asarray(sigma, dtype=float))[::-1]
+    if len(sigma) < n or not sigma[-1] > 1e-12 * sigma[0]:
+        return float('inf')
+    return float(sigma[0] / sigma[-1])
+
+
+# -- 3. the law (47) ------------------------------------------------------------------------------
 def _check_system(J, error):
     J = np.asarray(J, dtype=float)
     e = np.asarray(error, dtype=float).reshape(-1)
@@ -103,15 +225,6 @@ def damped_solve(J, error, singular_threshold: float = 0.02, max_damping: float 
     return V @ np.divide(y, d, out=np.zeros_like(y), where=d > 0), np.sqrt(eig[::-1])
 
 
-def condition_number(J) -> float:
-    """sigma_max / sigma_min of J (inf when rank-deficient)."""
-    sigma = np.linalg.svd(np.asarray(J, dtype=float), compute_uv=False)
-    n = np.asarray(J).shape[1]
-    if len(sigma) < n or sigma[-1] <= 1e-12 * sigma[0]:
-        return float('inf')
-    return float(sigma[0] / sigma[-1])
-
-
 def scale_to_limits(qdot, velocity_limits) -> tuple[np.ndarray, float]:
     """Scale the whole vector so every ``|qdot_k| <= limit_k`` (direction kept); returns (qdot, scale)."""
     qdot = np.asarray(qdot, dtype=float)
@@ -120,14 +233,22 @@ def scale_to_limits(qdot, velocity_limits) -> tuple[np.ndarray, float]:
     limits = np.asarray(velocity_limits, dtype=float)
     if np.isnan(limits).any() or (limits <= 0).any():
         raise InputError(f'velocity limits must be positive, got {limits}')
-    worst = (np.abs(qdot) / limits).max(initial=0.0)
+    worst = float((np.abs(qdot) / limits).max(initial=0.0))
     scale = 1.0 / worst if worst > 1.0 else 1.0
     return qdot * scale, scale
 
 
-def servo_velocity(J, error, gain: float = 0.3, singular_threshold: float = 0.02,
-                   max_damping: float = 0.02, velocity_limits=None) -> np.ndarray:
-    """Joint velocities ``-gain J^+ (s - s*)`` (eq. 47), damped and limited.
+class LawOutput(NamedTuple):
+    """What :func:`servo_law` returns."""
+
+    qdot: np.ndarray     #: (n,) joint velocities, finite
+    scale: float         #: the velocity-limit scaling applied (1 = none)
+    sigma: np.ndarray    #: singular values of J, decreasing
+
+
+def servo_law(J, error, gain: float = 4.0, singular_threshold: float = 0.002, max_damping: float = 0.005,
+              velocity_limits=None) -> LawOutput:
+    """Joint velocities ``-gain J^+ (s - s*)`` (eq. 47), damped and limited: the controller's law.
 
     Parameters
     ----------
@@ -136,40 +257,222 @@ def servo_velocity(J, error, gain: float = 0.3, singular_threshold: float = 0.02
     error : ndarray, shape (m,)
         ``s - s*`` stacked per marker as (u_l, v_l, u_r, v_r).
     gain : float
-        lambda > 0 (1/s when qdot is a velocity and the law runs once per frame).
+        lambda > 0 (1/s when qdot is a velocity).
     singular_threshold, max_damping : float
         See :func:`damped_pseudo_inverse`.
     velocity_limits : float or ndarray, shape (n,), optional
-        Per-joint limits; the whole vector is scaled so that none is exceeded.
+        Per-joint limits (inf = none); the whole vector is scaled so that none is exceeded.
 
     Returns
     -------
-    ndarray, shape (n,)
-        Always finite; InputError for NaN/inf input or mismatched shapes.
+    LawOutput
+        ``(qdot, scale, sigma)``; InputError for NaN/inf input or mismatched shapes.
 
     Examples
     --------
     >>> J = np.array([[2.0, 0.0], [0.0, 1.0]])
-    >>> servo_velocity(J, [1.0, 1.0], gain=0.5).round(3).tolist()
+    >>> servo_law(J, [1.0, 1.0], gain=0.5).qdot.round(3).tolist()
     [-0.25, -0.5]
+    >>> servo_law(J, [1.0, 1.0], gain=0.5, velocity_limits=0.1).scale
+    0.2
     """
     J, e = _check_system(J, error)
     if not np.isfinite(gain) or gain <= 0:
         raise InputError(f'gain must be positive, got {gain}')
-    x, _ = damped_solve(J, e, singular_threshold, max_damping)
-    qdot, _ = scale_to_limits(-gain * x, velocity_limits)
-    return qdot
+    x, sigma = damped_solve(J, e, singular_threshold, max_damping)
+    qdot, scale = scale_to_limits(-gain * x, velocity_limits)
+    return LawOutput(qdot, scale, sigma)
 
 
 @dataclass(frozen=True)
-class ServoLaw:
-    """The settings of :func:`servo_velocity`, bundled for nodes and experiments."""
+class AdaptiveGain:
+    """ViSP's ``vpAdaptiveGain``: ``lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf``.
 
-    gain: float = 0.3
-    singular_threshold: float = 0.02
-    max_damping: float = 0.02
-    velocity_limits: tuple | None = None
+    Parameters
+    ----------
+    gain_zero : float
+        ``l0``, the gain at zero error (1/s).
+    gain_inf : float
+        ``linf``, the gain for a very large error (1/s), ``0 < linf <= l0``.
+    slope : float
+        ``l0'``, minus the slope of lambda at zero error (1/(s px)).
 
-    def __call__(self, J, error) -> np.ndarray:
-        return servo_velocity(J, error, self.gain, self.singular_threshold, self.max_damping,
-                              self.velocity_limits)
+    ``x`` is the infinity norm of the error stack in pixels, as ViSP's ``operator()(vpColVector)``.
+
+    >>> g = AdaptiveGain(4.0, 1.0, 0.1)
+    >>> round(g(0.0), 6), round(g(1e6), 6)
+    (4.0, 1.0)
+    """
+
+    gain_zero: float
+    gain_inf: float
+    slope: float
+
+    def __call__(self, x: float) -> float:
+        span = self.gain_zero - self.gain_inf
+        if span <= 0:
+            return self.gain_zero
+        return span * math.exp(-self.slope * x / span) + self.gain_inf
+
+
+# -- 4. the safety scales -------------------------------------------------------------------------
+class Scaling(NamedTuple):
+    """A safety scale: multiply the command by ``scale``; ``halt`` (a reason) stops the servo instead."""
+
+    scale: float = 1.0
+    warning: str | None = None
+    halt: str | None = None
+
+
+def slow_down(fraction: float) -> float:
+    """Scale for the remaining fraction (1 at the slow threshold, 0 at the halt one): 1 down to MIN_SLOW_DOWN.
+
+    >>> slow_down(1.0), slow_down(0.0), slow_down(-3.0)
+    (1.0, 0.1, 0.1)
+    """
+    return MIN_SLOW_DOWN + (1.0 - MIN_SLOW_DOWN) * min(max(fraction, 0.0), 1.0)
+
+
+def moving_toward_singularity(jacobian_at: Callable[[np.ndarray], np.ndarray], q, qdot, cond: float,
+                              step: float = 1e-3) -> bool:
+    """Whether a small step along ``qdot`` from ``q`` raises cond(J) above ``cond``.
+
+    ``jacobian_at(q)`` gives J at joint values q; a step of ``step`` (rad or m) on the fastest joint.
+    A failed evaluation counts as approaching (the safe side); a zero command approaches nothing
+    it was not at already, and counts as approaching too (so that a halt threshold still halts).
+    """
+    qdot = np.asarray(qdot, dtype=float)
+    peak = float(np.abs(qdot).max(initial=0.0))
+    if not peak > 0:
+        return True
+    try:
+        return not condition_number(jacobian_at(np.asarray(q, dtype=float) + step * qdot / peak)) < cond
+    except ProjectiveServoError:
+        return True
+
+
+def singularity_scaling(cond: float, approaching: bool, slow_threshold: float, halt_threshold: float) -> Scaling:
+    """Slow down, then halt, when moving toward a higher condition number (moveit_servo's
+    ``velocityScalingFactorForSingularity``); motion toward lower cond is never slowed.
+
+    >>> singularity_scaling(200.0, True, 300.0, 3000.0).scale
+    1.0
+    >>> singularity_scaling(1650.0, True, 300.0, 3000.0).scale
+    0.55
+    >>> singularity_scaling(5000.0, False, 300.0, 3000.0).halt is None
+    True
+    """
+    if not cond > slow_threshold or not approaching:
+        return Scaling()
+    if cond >= halt_threshold:
+        return Scaling(0.0, halt=f'cond(J) = {cond:.0f} >= singularity_halt_threshold {halt_threshold:g}')
+    s = slow_down((halt_threshold - cond) / (halt_threshold - slow_threshold))
+    return Scaling(s, warning=f'approaching a singularity: cond(J) = {cond:.0f}, scaled by {s:.3f}')
+
+
+def joint_limit_scaling(q, qdot, lower, upper, slow_margin, halt_margin, names) -> Scaling:
+    """Joint-limit margins (moveit_servo's ``jointLimitVelocityScalingFactor`` and halt).
+
+    A joint outside its limits, or within ``halt_margin`` of one and moving toward it, halts; within
+    ``slow_margin`` of a limit and moving toward it, the command is slowed linearly from 1 down to
+    :data:`MIN_SLOW_DOWN` at the halt margin (the nearest joint decides). All arrays (n,); ``names``
+    name the joints in the messages.
+
+    >>> round(joint_limit_scaling([0.95], [1.0], [-1.0], [1.0], [0.1], [0.0], ['j']).scale, 6)
+    0.55
+    >>> joint_limit_scaling([0.95], [-1.0], [-1.0], [1.0], [0.1], [0.02], ['j']).scale
+    1.0
+    """
+    q, qdot = np.asarray(q, dtype=float), np.asarray(qdot, dtype=float)
+    lower, upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    slow, halt = np.asarray(slow_margin, dtype=float), np.asarray(halt_margin, dtype=float)
+    distance = np.where(qdot > 0, upper - q, np.where(qdot < 0, q - lower, np.inf))
+    hit = (q < lower) | (q > upper) | ((distance <= halt) & (qdot != 0))
+    if hit.any():
+        k = int(np.flatnonzero(hit)[0])
+        return Scaling(0.0, halt=f'joint {names[k]!r} at {q[k]:.4f} within {halt[k]:g} of its limits '
+                                 f'[{lower[k]:g}, {upper[k]:g}] (moving toward it)')
+    near = distance < slow
+    if not near.any():
+        return Scaling()
+    factors = (distance[near] - halt[near]) / (slow[near] - halt[near])
+    k = int(np.flatnonzero(near)[np.argmin(factors)])
+    s = slow_down(float(factors.min()))
+    return Scaling(s, warning=f'joint {names[k]!r} near its limit: scaled by {s:.3f}')
+
+
+# -- 5. progress ----------------------------------------------------------------------------------
+def diverging(history, frames: int, growth_px: float) -> bool:
+    """The RMS error grew in each of the last ``frames`` frames and by more than ``growth_px`` in total
+    (noise alone cannot do both); ``history`` holds at least the last ``frames + 1`` values.
+
+    >>> diverging([1.0, 2.0, 3.5], 2, 2.0), diverging([1.0, 2.0, 2.5], 2, 2.0), diverging([3.0, 9.0], 2, 2.0)
+    (True, False, False)
+    """
+    h = list(history)[-(frames + 1):]
+    return len(h) == frames + 1 and all(b > a for a, b in pairwise(h)) and h[-1] - h[0] > growth_px
+
+
+class Progress(NamedTuple):
+    """A verdict of :class:`ProgressMonitor`: ``kind`` 'converged', 'diverged' or 'stalled', and why."""
+
+    kind: str
+    detail: str
+
+
+class ProgressMonitor:
+    """Convergence, divergence and stall of a running servo, from its error figures frame by frame.
+
+    Parameters
+    ----------
+    tolerance_px, settle_frames :
+        Converged: max |e| below ``tolerance_px`` for ``settle_frames`` frames in a row.
+    divergence_frames, divergence_growth_px :
+        Diverged: :func:`diverging` over the RMS errors since the marker set last changed.
+    stall_frames :
+        Stalled: the RMS error has not improved on its best by 1 % for this many frames while
+        above the tolerance (0 = never).
+    """
+
+    def __init__(self, tolerance_px: float, settle_frames: int, divergence_frames: int,
+                 divergence_growth_px: float, stall_frames: int):
+        self.tolerance_px, self.settle_frames = tolerance_px, settle_frames
+        self.divergence_frames, self.divergence_growth_px = divergence_frames, divergence_growth_px
+        self.stall_frames = stall_frames
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the history (a new start, goal, resume or settings)."""
+        self.settled = 0
+        self.history: deque = deque(maxlen=self.divergence_frames + 1)
+        self.markers: tuple = ()
+        self.best_rms = math.inf
+        self.since_best = 0
+
+    def update(self, error_max_px: float, error_rms_px: float, markers: tuple) -> Progress | None:
+        """Take one frame's figures; a verdict, or None to keep servoing."""
+        if error_max_px < self.tolerance_px:
+            self.settled += 1
+            if self.settled >= self.settle_frames:
+                return Progress('converged', f'max {error_max_px:.2f} px < {self.tolerance_px:g} px for '
+                                             f'{self.settle_frames} frames')
+        else:
+            self.settled = 0
+        if markers != self.markers:          # a new marker set restarts the divergence and stall counts
+            self.history.clear()
+            self.markers = markers
+        self.history.append(error_rms_px)
+        h = self.history
+        if diverging(h, self.divergence_frames, self.divergence_growth_px):
+            return Progress('diverged', f'RMS error grew for {self.divergence_frames} frames from {h[0]:.2f} to '
+                                        f'{h[-1]:.2f} px')
+        if len(h) == 1 or error_rms_px < 0.99 * self.best_rms:
+            self.best_rms = error_rms_px
+            self.since_best = 0
+        else:
+            self.since_best += 1
+            if self.stall_frames and self.since_best >= self.stall_frames:
+                return Progress('stalled', f'RMS error {error_rms_px:.2f} px, best {self.best_rms:.2f} px '
+                                           f'{self.since_best} frames ago; max {error_max_px:.2f} px > tolerance '
+                                           f'{self.tolerance_px:g} px')
+        return None

@@ -6,8 +6,8 @@ from ros_testing import REPO
 
 CORE = ['projective_servo/' + name for name in (
     'chain.py', 'control.py', 'displacement.py', 'epipolar.py', 'errors.py', 'features.py', 'files.py',
-    'joints.py', 'model.py', 'observations.py', 'servo.py', 'tracking.py', 'launching.py', 'resources.py',
-    'calibration', 'bag')]
+    'goal.py', 'joints.py', 'model.py', 'observations.py', 'servo.py', 'servo_config.py', 'tracking.py',
+    'launching.py', 'resources.py', 'calibration', 'bag')]
 
 
 def test_ruff_is_clean():

@@ -73,8 +73,9 @@ from std_srvs.srv import SetBool, Trigger
 
 from .. import topics
 from ..errors import ProjectiveServoError
+from ..goal import GoalCapture
 from ..model import ProjectiveModel
-from ..servo import ServoConfig, ServoController, ServoState, average_frames
+from ..servo import ServoConfig, ServoController, ServoState
 from .conversions import features_from_msg, stamp_to_sec
 from .parameters import descriptor
 
@@ -196,7 +197,7 @@ class ServoNode(Node):
         self._features_received = -INF
         self._was_running = False
         self._last_command_nonzero = False
-        self._capture = None
+        self._capture: tuple[GoalCapture, Future] | None = None
         self.last_latency = math.nan            # s, frame received -> command published (monotonic)
         self.last_stamp_latency = math.nan      # s, header stamp -> command published (ROS clock)
         self.updates = 0                # control updates (feature frames processed)
@@ -392,33 +393,20 @@ class ServoNode(Node):
         if out is not None:
             self.get_logger().error(out.message)
             self._emit(out, force=True)
-        cap = self._capture
-        if cap is not None and now > cap['deadline'] and not cap['future'].done():
-            self._capture = None
-            text = (f'capture_goal: only {len(cap["frames"])} of {cap["wanted"]} frames arrived within '
-                    f'{self.get_parameter("capture_timeout").value} s')
-            cap['future'].set_result((False, text))
+        if self._capture is not None:
+            capture, future = self._capture
+            reason = capture.expired(now)
+            if reason is not None and not future.done():
+                self._capture = None
+                future.set_result((False, f'capture_goal: {reason} (capture_timeout '
+                                          f'{self.get_parameter("capture_timeout").value} s)'))
 
     # -- services ---------------------------------------------------------------------------
     def _capture_frame(self, features, q):
-        cap = self._capture
-        cap['frames'].append(features)
-        if q is not None and np.isfinite(q).all():
-            cap['qs'].append(q)
-        if len(cap['frames']) < cap['wanted']:
-            return
-        self._capture = None
-        try:
-            goal = average_frames(cap['frames'])
-            q_goal = np.mean(cap['qs'], axis=0) if len(cap['qs']) == len(cap['frames']) else None
-            self.controller.set_goal(goal, q_goal)
-        except ProjectiveServoError as exc:
-            cap['future'].set_result((False, f'capture_goal: {exc}'))
-            return
-        seen = [int(i) for i, ok in zip(goal.ids, goal.visible) if ok]
-        text = (f'goal captured from {len(cap["frames"])} frames: markers {seen}'
-                f'{"" if q_goal is not None else " (no joint values: not all joints seen)"}')
-        cap['future'].set_result((True, text))
+        capture, future = self._capture
+        if capture.add(features, q):
+            self._capture = None
+            future.set_result(capture.apply(self.controller))
 
     async def _on_capture_goal(self, request, response):
         if self.controller.state == ServoState.RUNNING:
@@ -428,9 +416,8 @@ class ServoNode(Node):
             response.success, response.message = False, 'capture_goal: a capture is already in progress'
             return response
         future = Future()
-        self._capture = {'frames': [], 'qs': [], 'wanted': int(self.get_parameter('goal_frames').value),
-                         'deadline': time.monotonic() + float(self.get_parameter('capture_timeout').value),
-                         'future': future}
+        self._capture = (GoalCapture(int(self.get_parameter('goal_frames').value),
+                                     time.monotonic() + float(self.get_parameter('capture_timeout').value)), future)
         success, message = await future
         response.success, response.message = bool(success), message
         self._log(success, message)

@@ -1,25 +1,37 @@
-"""The servo law (eq. 47): damped least squares, velocity limits, input checks."""
+"""The control steps (projective_servo.control): error, Jacobian, the law (eq. 47), safety scales, progress."""
 import numpy as np
 import pytest
 from synthetic import projective_scene
 
 from projective_servo.chain import image_jacobian
 from projective_servo.control import (
-    ServoLaw,
+    MIN_SLOW_DOWN,
+    ProgressMonitor,
+    combine_jacobians,
     condition_number,
     damped_pseudo_inverse,
     damped_solve,
+    diverging,
+    error_norms,
+    image_error,
+    joint_limit_scaling,
+    moving_toward_singularity,
     scale_to_limits,
-    servo_velocity,
+    servo_law,
+    singularity_scaling,
+    slow_down,
+    visible_markers,
 )
 from projective_servo.errors import InputError
+from projective_servo.features import StereoFeatures
 
 
 def test_plain_pseudo_inverse_when_well_conditioned():
     rng = np.random.default_rng(0)
     J = rng.normal(size=(12, 6))
     e = rng.normal(size=12)
-    np.testing.assert_allclose(servo_velocity(J, e, gain=0.7), -0.7 * np.linalg.pinv(J) @ e, rtol=1e-12)
+    qdot = servo_law(J, e, gain=0.7, singular_threshold=0.02, max_damping=0.02).qdot
+    np.testing.assert_allclose(qdot, -0.7 * np.linalg.pinv(J) @ e, rtol=1e-12)
 
 
 def test_zero_reference_singularity_is_bounded():
@@ -30,7 +42,7 @@ def test_zero_reference_singularity_is_bounded():
     assert condition_number(J) > 1e8
     e = rng.normal(size=len(J))
     plain = np.linalg.pinv(J, rcond=1e-15) @ e
-    damped = servo_velocity(J, e, gain=1.0)
+    damped = servo_law(J, e, gain=1.0, singular_threshold=0.02, max_damping=0.02).qdot
     assert np.abs(plain).max() > 1e3 * np.abs(damped).max()
     assert np.isfinite(damped).all()
     # the damped law still reduces the error to first order
@@ -49,14 +61,13 @@ def test_velocity_limits_scale_whole_vector():
     qdot, scale = scale_to_limits(np.array([2.0, -1.0, 0.5]), [1.0, 1.0, 1.0])
     np.testing.assert_allclose(qdot, [1.0, -0.5, 0.25])
     assert scale == 0.5
-    law = ServoLaw(gain=1.0, velocity_limits=(0.1, 0.1))
-    out = law(np.eye(2), [1.0, 3.0])
-    np.testing.assert_allclose(out, [-1 / 30, -0.1])
-    assert np.abs(out).max() <= 0.1 + 1e-15
+    out = servo_law(np.eye(2), [1.0, 3.0], gain=1.0, velocity_limits=(0.1, 0.1))
+    np.testing.assert_allclose(out.qdot, [-1 / 30, -0.1])
+    assert np.abs(out.qdot).max() <= 0.1 + 1e-15 and out.scale == pytest.approx(1 / 30)
 
 
 def test_zero_error_gives_zero_velocity():
-    assert not servo_velocity(np.eye(3), np.zeros(3)).any()
+    assert not servo_law(np.eye(3), np.zeros(3)).qdot.any()
 
 
 @pytest.mark.parametrize('J, e, match', [
@@ -68,14 +79,14 @@ def test_zero_error_gives_zero_velocity():
 ])
 def test_bad_input(J, e, match):
     with pytest.raises(InputError, match=match):
-        servo_velocity(J, e)
+        servo_law(J, e)
 
 
 def test_bad_gain_and_limits():
     with pytest.raises(InputError, match='gain'):
-        servo_velocity(np.eye(2), np.ones(2), gain=-1)
+        servo_law(np.eye(2), np.ones(2), gain=-1)
     with pytest.raises(InputError, match='limits'):
-        servo_velocity(np.eye(2), np.ones(2), velocity_limits=[1.0, 0.0])
+        servo_law(np.eye(2), np.ones(2), velocity_limits=[1.0, 0.0])
 
 
 @pytest.mark.parametrize('shape, smin', [((28, 6), 0.5), ((28, 6), 1e-4), ((28, 6), 0.0), ((4, 6), 0.3)])
@@ -93,3 +104,136 @@ def test_damped_solve_equals_the_damped_pseudo_inverse(shape, smin):
     np.testing.assert_allclose(x, J_pinv @ e, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(sigma, sigma_ref, atol=1e-7)
     assert np.isfinite(x).all()
+
+
+def test_the_law_returns_the_singular_values_it_used():
+    rng = np.random.default_rng(6)
+    J = rng.normal(size=(12, 6))
+    out = servo_law(J, rng.normal(size=12))
+    np.testing.assert_allclose(out.sigma, np.linalg.svd(J, compute_uv=False), rtol=1e-9)
+    assert condition_number(J, out.sigma) == pytest.approx(np.linalg.cond(J), rel=1e-9)
+
+
+def test_condition_number():
+    rng = np.random.default_rng(7)
+    J = rng.normal(size=(8, 3))
+    assert condition_number(J) == pytest.approx(np.linalg.cond(J), rel=1e-12)
+    assert condition_number(np.ones((4, 2))) == np.inf            # rank 1
+    assert condition_number(np.ones((1, 3))) == np.inf            # fewer rows than columns
+    assert condition_number(J, [1.0, 4.0, 2.0]) == 4.0             # given singular values, any order
+
+
+def test_error_stack_over_the_visible_markers():
+    nan = np.nan
+    f = StereoFeatures(0.0, [0, 1, 2], [[1.0, 2.0], [nan, nan], [5.0, 6.0]], [[3.0, 4.0], [0.0, 0.0], [7.0, 8.0]])
+    goal = StereoFeatures(0.0, [2, 1, 0], np.zeros((3, 2)), np.ones((3, 2)))
+    used = visible_markers(f, [2, 1, 0, 9])
+    assert used == (2, 0)
+    np.testing.assert_array_equal(image_error(f, goal, used), [5, 6, 6, 7, 1, 2, 2, 3])
+    assert error_norms([3.0, -4.0]) == (pytest.approx(np.sqrt(12.5)), 4.0)
+    rms, peak = error_norms([1e300, 0.0])                          # no overflow
+    assert peak == 1e300 and rms == pytest.approx(1e300 / np.sqrt(2))
+    assert error_norms([0.0, 0.0]) == (0.0, 0.0)
+
+
+def test_combine_jacobians():
+    Jc, Jd = np.eye(2), 3 * np.eye(2)
+    np.testing.assert_array_equal(combine_jacobians(Jc, None, 'current'), Jc)
+    np.testing.assert_array_equal(combine_jacobians(Jc, Jd, 'desired'), Jd)
+    np.testing.assert_array_equal(combine_jacobians(Jc, Jd, 'mean'), 2 * np.eye(2))
+    with pytest.raises(InputError, match='desired'):
+        combine_jacobians(Jc, None, 'desired')
+    with pytest.raises(ValueError):
+        combine_jacobians(Jc, Jd, 'sideways')
+
+
+def test_slow_down_is_linear_and_bounded():
+    assert slow_down(1.0) == 1.0 and slow_down(2.0) == 1.0
+    assert slow_down(0.0) == MIN_SLOW_DOWN and slow_down(-1.0) == MIN_SLOW_DOWN
+    assert slow_down(0.5) == pytest.approx(MIN_SLOW_DOWN + 0.5 * (1 - MIN_SLOW_DOWN))
+
+
+def test_singularity_scaling():
+    assert singularity_scaling(299.0, True, 300.0, 3000.0) == (1.0, None, None)
+    assert singularity_scaling(2000.0, False, 300.0, 3000.0).scale == 1.0       # leaving it: never slowed
+    mid = singularity_scaling(1650.0, True, 300.0, 3000.0)
+    assert mid.scale == pytest.approx(0.55) and mid.halt is None and 'cond(J) = 1650' in mid.warning
+    near = singularity_scaling(2999.0, True, 300.0, 3000.0)
+    assert MIN_SLOW_DOWN <= near.scale < mid.scale
+    halt = singularity_scaling(3000.0, True, 300.0, 3000.0)
+    assert halt.scale == 0 and 'singularity_halt_threshold 3000' in halt.halt
+
+
+def test_moving_toward_singularity():
+    """J = diag(1, q2): cond = 1/q2 grows as q2 decreases toward 0."""
+    def jac(q):
+        return np.diag([1.0, q[1]])
+    q = np.array([0.0, 0.1])
+    assert moving_toward_singularity(jac, q, [0.0, -1.0], 10.0)
+    assert not moving_toward_singularity(jac, q, [0.0, 1.0], 10.0)
+    assert moving_toward_singularity(jac, q, [0.0, 0.0], 10.0)                    # no motion: the safe side
+
+    def broken(q):
+        raise InputError('no Jacobian here')
+    assert moving_toward_singularity(broken, q, [0.0, 1.0], 10.0)
+
+
+def test_joint_limit_scaling():
+    names = ['a', 'b']
+    lower, upper, slow, halt = [-1.0, -1.0], [1.0, 1.0], [0.1, 0.1], [0.02, 0.02]
+    assert joint_limit_scaling([0.0, 0.0], [1.0, -1.0], lower, upper, slow, halt, names) == (1.0, None, None)
+    near = joint_limit_scaling([0.95, 0.0], [1.0, 1.0], lower, upper, slow, halt, names)
+    assert near.scale == pytest.approx(slow_down((0.05 - 0.02) / 0.08)) and "'a'" in near.warning
+    # the nearest joint decides
+    both = joint_limit_scaling([0.95, -0.93], [1.0, -1.0], lower, upper, slow, halt, names)
+    assert both.scale == near.scale
+    hit = joint_limit_scaling([0.0, -0.99], [0.0, -1.0], lower, upper, slow, halt, names)
+    assert hit.halt is not None and "'b'" in hit.halt and 'moving toward it' in hit.halt
+    away = joint_limit_scaling([0.0, -0.99], [0.0, 1.0], lower, upper, slow, halt, names)
+    assert away.halt is None and away.scale == 1.0                               # leaving the margin is allowed
+    outside = joint_limit_scaling([1.5, 0.0], [0.0, 0.0], lower, upper, slow, halt, names)
+    assert outside.halt is not None and "'a'" in outside.halt
+
+
+def test_diverging():
+    assert diverging([1.0, 2.0, 3.0, 4.0], 3, 2.0)
+    assert not diverging([1.0, 2.0, 3.0, 2.9], 3, 1.0)                # one decrease
+    assert not diverging([1.0, 1.1, 1.2, 1.3], 3, 2.0)                # too little growth (noise)
+    assert not diverging([1.0, 5.0, 9.0], 3, 2.0)                     # too few frames
+    assert diverging([9.0, 1.0, 2.0, 3.0, 4.0], 3, 2.0)               # the last frames count
+
+
+def test_progress_monitor_converges_after_settling():
+    m = ProgressMonitor(tolerance_px=1.0, settle_frames=3, divergence_frames=5, divergence_growth_px=2.0,
+                        stall_frames=0)
+    verdicts = [m.update(x, x, (0, 1, 2)) for x in (5.0, 0.5, 0.4, 2.0, 0.5, 0.4)]
+    assert verdicts == [None] * 6
+    v = m.update(0.3, 0.3, (0, 1, 2))
+    assert v.kind == 'converged' and 'for 3 frames' in v.detail
+
+
+def test_progress_monitor_divergence_restarts_with_a_new_marker_set():
+    m = ProgressMonitor(0.1, 5, 3, 2.0, 0)
+    assert [m.update(x, x, (0, 1, 2)) for x in (1.0, 2.0, 3.0)] == [None] * 3
+    assert m.update(4.0, 4.0, (0, 1, 3)) is None                      # other markers: history restarts
+    assert [m.update(x, x, (0, 1, 3)) for x in (5.0, 6.0)] == [None, None]
+    v = m.update(7.0, 7.0, (0, 1, 3))
+    assert v.kind == 'diverged' and 'from 4.00 to 7.00 px' in v.detail
+
+
+def test_progress_monitor_stalls_without_improvement():
+    m = ProgressMonitor(0.1, 5, 3, 2.0, stall_frames=4)
+    assert m.update(10.0, 10.0, (0,)) is None
+    assert [m.update(x, x, (0,)) for x in (9.95, 10.0, 9.92, 10.0)][:3] == [None] * 3
+    m.reset()
+    assert [m.update(x, x, (0,)) for x in (10.0, 9.0, 8.0, 7.0, 6.0)] == [None] * 5   # progress: no stall
+    stalled = [m.update(6.0, 6.0, (0,)) for _ in range(4)]
+    assert stalled[:3] == [None] * 3 and stalled[3].kind == 'stalled' and 'tolerance 0.1 px' in stalled[3].detail
+
+
+def test_the_docstring_examples():
+    import doctest
+
+    from projective_servo import control
+    result = doctest.testmod(control, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 10 and result.failed == 0

@@ -129,6 +129,17 @@ def test_command_order_may_differ_from_the_chain_order(model):
     a = straight.step(frame(model, Q_START, rng), Q_START, 0.0)
     b = shuffled.step(frame(model, Q_START, rng), Q_START[order], 0.0)
     np.testing.assert_allclose(b.command, a.command[order], rtol=1e-12)
+    # per-joint velocity limits follow the names too
+    limits = np.array([0.01, 0.02, 0.03, 0.04, 0.05, 0.06])
+    a = controller(model, rng, velocity_limits=limits)
+    b = ServoController(ServoConfig(joints=names, velocity_limits=limits[order]), model)
+    b.set_goal(frame(model, Q_GOAL, rng), Q_GOAL[order])
+    a.start()
+    b.start()
+    a = a.step(frame(model, Q_START, rng), Q_START, 0.0)
+    b = b.step(frame(model, Q_START, rng), Q_START[order], 0.0)
+    assert a.scale < 1 and (np.abs(a.command) <= limits * (1 + 1e-12)).all()
+    np.testing.assert_allclose(b.command, a.command[order], rtol=1e-12)
     for mode in ('desired', 'mean'):
         c = ServoController(ServoConfig(joints=names, jacobian=mode), model)
         c.set_goal(frame(model, Q_GOAL, rng))

@@ -1,0 +1,214 @@
+"""The servo's settings (:class:`ServoConfig`), validated on construction.
+
+Why at least 3 markers for a 6-joint arm (``min_markers`` default): the markers ride on one rigid
+body, whose pose has 6 degrees of freedom. One point's stereo image fixes 3 of them (its 4 pixel
+coordinates obey the epipolar constraint, so only 3 are independent), two points fix 5 (a rotation
+about the line through them stays free), three non-collinear points fix all 6. So the rows of J can
+have rank ``n`` only if ``dof(k) >= min(n, 6)`` with ``dof = 3, 5, 6`` for ``k = 1, 2, >= 3``
+markers; this is stricter than counting rows (``4 k >= n`` would accept 2 markers for 6 joints,
+whose Jacobian is rank-deficient by construction). See :func:`minimum_markers`.
+
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .control import AdaptiveGain, JacobianMode
+from .errors import InputError
+
+__all__ = ['ServoConfig', 'ServoConfigError', 'minimum_markers']
+
+
+class ServoConfigError(InputError):
+    """A servo setting is out of range or inconsistent; the message names the setting."""
+
+
+def minimum_markers(n_joints: int) -> int:
+    """Fewest markers whose stereo images can determine ``n_joints`` joints on one rigid body.
+
+    ``dof(k)`` of a rigid body fixed by k points is 3, 5, 6 for k = 1, 2, >= 3 (module docstring);
+    the result is the smallest k with ``dof(k) >= min(n_joints, 6)``.
+
+    >>> [minimum_markers(n) for n in (1, 3, 4, 5, 6, 7)]
+    [1, 1, 2, 2, 3, 3]
+    """
+    need = min(int(n_joints), 6)
+    return 1 if need <= 3 else 2 if need <= 5 else 3
+
+
+def _per_joint(name, value, n, positive=True, allow_inf=False):
+    """A scalar or an n-vector -> tuple of n floats (None stays None); ServoConfigError naming ``name``."""
+    if value is None:
+        return None
+    arr = np.atleast_1d(np.asarray(value, dtype=float))
+    if arr.ndim != 1 or len(arr) not in (1, n):
+        raise ServoConfigError(f'{name}: expected one value or one per joint ({n}), got {len(arr)}')
+    if np.isnan(arr).any() or (not allow_inf and np.isinf(arr).any()):
+        raise ServoConfigError(f'{name}: must be finite, got {arr.tolist()}')
+    if positive and (arr <= 0).any():
+        raise ServoConfigError(f'{name}: must be > 0, got {arr.tolist()}')
+    return tuple(float(v) for v in np.broadcast_to(arr, (n,)))
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    """Every setting of the controller, validated on construction (ServoConfigError naming the setting).
+
+    Attributes
+    ----------
+    joints : tuple of str
+        Joint names in the command's order; the model must have exactly these joints (its chain
+        order may differ: vectors are permuted by name).
+    markers : tuple of int or None
+        Marker ids to servo on (the paper: 3 on one face); None = every marker of the goal and model.
+    gain : float
+        Constant gain lambda of eq. (47), 1/s (used unless ``adaptive_gain``).
+    adaptive_gain : bool
+        Use :class:`AdaptiveGain` (``gain_zero``, ``gain_inf``, ``gain_slope``) instead.
+    jacobian : str
+        'current' | 'desired' | 'mean' (:class:`JacobianMode`).
+    singular_threshold, max_damping : float
+        Damped least squares (fractions of the largest singular value; see ``control``).
+    velocity_limits : tuple (n,) or None
+        |qdot_k| limits, rad/s or m/s (inf = none); the whole vector is scaled to respect them.
+    position_lower, position_upper : tuple (n,) or None
+        Joint limits, rad or m (``-inf``/``inf`` for an unlimited joint); None = no limits.
+    limit_slow_margin, limit_halt_margin : tuple (n,)
+        Within ``slow`` of a limit, motion toward it is slowed linearly down to ``MIN_SLOW_DOWN`` at
+        ``halt``; a joint within ``halt`` of a limit and moving toward it halts the controller.
+    singularity_slow_threshold, singularity_halt_threshold : float
+        cond(J) at the measured joint values above which motion *toward* higher cond is slowed
+        linearly (to ``MIN_SLOW_DOWN`` at the halt threshold), and at which it is halted (motion
+        toward lower cond is not slowed: the damped law leaves a singularity safely). cond is in
+        the units of J (px/rad, px/m).
+    input_timeout : float
+        Largest age (s, on the receiver's clock) of the latest feature frame and joint state.
+    min_markers : int or None
+        Fewest markers seen in both images to keep servoing; None = :func:`minimum_markers`.
+    tolerance_px, settle_frames : float, int
+        Convergence: max |e| below ``tolerance_px`` for ``settle_frames`` frames in a row.
+    divergence_frames, divergence_growth_px : int, float
+        Divergence: the RMS error grew in each of the last ``divergence_frames`` frames and by more
+        than ``divergence_growth_px`` in total (noise alone cannot do both).
+    stall_frames : int
+        Stall: the RMS error has not improved on its best by 1 % for this many frames while above
+        the tolerance (0 = never). A servo on few markers can settle in a local minimum of the
+        image error (e.g. 3 close markers whose pose is nearly ambiguous), where it would hover.
+    goal_fit_tolerance_px : float
+        Largest RMS residual of the goal's joint values fitted to a goal given without them
+        (needed by the 'desired' and 'mean' Jacobians).
+    """
+
+    joints: tuple
+    markers: tuple | None = None
+    gain: float = 4.0
+    adaptive_gain: bool = False
+    gain_zero: float = 6.0
+    gain_inf: float = 2.0
+    gain_slope: float = 0.1
+    jacobian: str = 'current'
+    singular_threshold: float = 0.002
+    max_damping: float = 0.005
+    velocity_limits: tuple | None = None
+    position_lower: tuple | None = None
+    position_upper: tuple | None = None
+    limit_slow_margin: tuple | float = 0.1
+    limit_halt_margin: tuple | float = 0.02
+    singularity_slow_threshold: float = 300.0
+    singularity_halt_threshold: float = 3000.0
+    input_timeout: float = 0.1
+    min_markers: int | None = None
+    tolerance_px: float = 2.0
+    settle_frames: int = 5
+    divergence_frames: int = 5
+    divergence_growth_px: float = 2.0
+    stall_frames: int = 100
+    goal_fit_tolerance_px: float = 5.0
+
+    def __post_init__(self):
+        def put(name, value):
+            object.__setattr__(self, name, value)
+
+        joints = tuple(self.joints) if not isinstance(self.joints, str) else (self.joints,)
+        if not joints or not all(isinstance(j, str) and j for j in joints):
+            raise ServoConfigError(f'joints: expected a non-empty list of joint names, got {self.joints!r}')
+        if len(set(joints)) != len(joints):
+            raise ServoConfigError(f'joints: duplicate names in {list(joints)}')
+        put('joints', joints)
+        n = len(joints)
+        if self.markers is not None:
+            markers = tuple(int(m) for m in self.markers)
+            if any(m < 0 for m in markers) or len(set(markers)) != len(markers):
+                raise ServoConfigError(f'markers: expected distinct non-negative ids, got {list(markers)}')
+            put('markers', markers if markers else None)
+        for name in ('gain', 'gain_zero', 'gain_inf', 'gain_slope', 'singular_threshold', 'max_damping',
+                     'singularity_slow_threshold', 'singularity_halt_threshold', 'input_timeout',
+                     'tolerance_px', 'divergence_growth_px', 'goal_fit_tolerance_px'):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ServoConfigError(f'{name}: must be a finite number > 0, got {v!r}')
+            put(name, float(v))
+        if self.gain_inf > self.gain_zero:
+            raise ServoConfigError(f'gain_inf ({self.gain_inf}) must not exceed gain_zero ({self.gain_zero})')
+        if self.singularity_halt_threshold <= self.singularity_slow_threshold:
+            raise ServoConfigError(f'singularity_halt_threshold ({self.singularity_halt_threshold}) must exceed '
+                                   f'singularity_slow_threshold ({self.singularity_slow_threshold})')
+        try:
+            put('jacobian', JacobianMode(self.jacobian).value)
+        except ValueError:
+            raise ServoConfigError(f'jacobian: expected one of {[m.value for m in JacobianMode]}, '
+                                   f'got {self.jacobian!r}') from None
+        for name in ('settle_frames', 'divergence_frames'):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ServoConfigError(f'{name}: must be an integer >= 1, got {v!r}')
+            put(name, int(v))
+        v = self.stall_frames
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise ServoConfigError(f'stall_frames: must be an integer >= 0 (0 = off), got {v!r}')
+        put('stall_frames', int(v))
+        if self.min_markers is not None:
+            v = self.min_markers
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum_markers(n):
+                raise ServoConfigError(f'min_markers: must be an integer >= {minimum_markers(n)} for {n} joints '
+                                       f'(a rigid body needs that many points), got {v!r}')
+            put('min_markers', int(v))
+        put('velocity_limits', _per_joint('velocity_limits', self.velocity_limits, n, allow_inf=True))
+        put('limit_slow_margin', _per_joint('limit_slow_margin', self.limit_slow_margin, n))
+        put('limit_halt_margin', _per_joint('limit_halt_margin', self.limit_halt_margin, n, positive=False))
+        if any(h < 0 or h >= s for h, s in zip(self.limit_halt_margin, self.limit_slow_margin)):
+            raise ServoConfigError(f'limit_halt_margin {list(self.limit_halt_margin)} must be >= 0 and below '
+                                   f'limit_slow_margin {list(self.limit_slow_margin)}')
+        lower = _per_joint('position_lower', self.position_lower, n, positive=False, allow_inf=True)
+        upper = _per_joint('position_upper', self.position_upper, n, positive=False, allow_inf=True)
+        if (lower is None) != (upper is None):
+            raise ServoConfigError('position_lower and position_upper: give both or neither')
+        if lower is not None:
+            bad = [joints[k] for k in range(n) if not lower[k] < upper[k]]
+            if bad:
+                raise ServoConfigError(f'position limits: lower must be below upper for joints {bad}')
+        put('position_lower', lower)
+        put('position_upper', upper)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joints)
+
+    @property
+    def required_markers(self) -> int:
+        return self.min_markers if self.min_markers is not None else minimum_markers(self.n_joints)
+
+    def gain_law(self):
+        """A callable ``x (px, infinity norm of e) -> lambda (1/s)``."""
+        if self.adaptive_gain:
+            return AdaptiveGain(self.gain_zero, self.gain_inf, self.gain_slope)
+        return lambda _x, g=self.gain: g
+
+    def replace(self, **changes) -> ServoConfig:
+        """A validated copy with some settings changed."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values.update(changes)
+        return ServoConfig(**values)
