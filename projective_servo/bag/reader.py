@@ -3,9 +3,14 @@
 A bag is given as its directory (``metadata.yaml`` + ``.mcap`` files), as a directory holding only
 an ``.mcap`` file (a recording that was killed before it could write ``metadata.yaml``), or as the
 ``.mcap`` file itself. A finished file is read through its index with the ``mcap`` package's
-seeking reader; a file without a valid summary (the recorder was killed) is scanned record by
-record, every complete chunk whose CRC checks is read, and the partial tail is reported in
-:attr:`BagInfo.problems` (``projective-servo bag repair DIR`` makes the bag whole again).
+chunk indexes; a file without a valid summary (the recorder was killed, or the file was cut) is
+scanned record by record. Either way every chunk is decompressed and its CRC checked: a damaged
+chunk (overwritten bytes, a decompression failure) is skipped and reported as a
+:class:`ChunkDamage` (which chunk, how many messages of which topics), the partial tail of a
+killed recording and the messages a cut file lost against its ``metadata.yaml`` are reported in
+:attr:`BagInfo.problems` (``projective-servo bag repair DIR`` keeps every intact chunk and makes
+the bag whole again). A bag whose recorder still holds its lock (:func:`recording_holder`) is
+reported as being recorded.
 
 Messages are decoded with ``rosbags``' CDR deserializer and a type store built from the bag's own
 ``ros2msg`` schemas (falling back to rosbags' Jazzy types for schema-less channels). Topics whose
@@ -14,8 +19,11 @@ bag stays readable.
 """
 from __future__ import annotations
 
+import fcntl
+import heapq
 import io
 import logging
+import os
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -25,19 +33,22 @@ import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.records import Channel, Chunk, Message, MessageIndex, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 
 from ..errors import BagError
+from .writer import LOCK_NAME
 
 __all__ = [
     'BagInfo',
     'BagReader',
+    'ChunkDamage',
     'DecodedMessage',
     'RawMessage',
     'ScanState',
     'TopicInfo',
     'bag_info',
+    'recording_holder',
     'resolve_bag',
     'scan_mcap',
 ]
@@ -45,7 +56,89 @@ __all__ = [
 log = logging.getLogger('projective_servo.bag')
 MAGIC = b'\x89MCAP0\r\n'
 _OP_CHUNK, _OP_MESSAGE, _OP_SCHEMA, _OP_CHANNEL, _OP_METADATA = 0x06, 0x05, 0x03, 0x04, 0x0C
-_OP_FOOTER, _OP_DATA_END = 0x02, 0x0F
+_OP_FOOTER, _OP_DATA_END, _OP_MESSAGE_INDEX = 0x02, 0x0F, 0x07
+
+
+@dataclass
+class ChunkDamage:
+    """A chunk that cannot be read: CRC mismatch, decompression failure, garbled record.
+
+    ``index`` counts the file's chunks from 0 in file order; ``topics`` says how many messages of
+    each topic it held, from its message index records; :attr:`messages` is their sum, or None when
+    those records are missing or damaged too.
+    """
+
+    file: str
+    index: int
+    offset: int
+    length: int
+    error: str
+    topics: dict = field(default_factory=dict)
+    start_ns: int = 0
+    end_ns: int = 0
+    counted: bool = False
+
+    @property
+    def messages(self) -> int | None:
+        return sum(self.topics.values()) if self.counted else None
+
+    def describe(self) -> str:
+        lost = 'an unknown number of messages' if self.messages is None else f'{self.messages} message(s)'
+        per_topic = ', '.join(f'{t}: {n}' for t, n in sorted(self.topics.items()))
+        span = f', log times {self.start_ns}..{self.end_ns} ns' if self.end_ns else ''
+        return (f'{self.file}: chunk {self.index} (bytes {self.offset}..{self.offset + self.length}{span}) is '
+                f'damaged ({self.error}): {lost} unreadable' + (f' ({per_topic})' if self.counted else ''))
+
+
+def _pids_holding(files) -> list[int]:
+    """Processes (this one included) with one of ``files`` open, from ``/proc/*/fd`` (Linux)."""
+    wanted = {os.path.realpath(f) for f in files}
+    pids = []
+    try:
+        entries = os.listdir('/proc')
+    except OSError:
+        return []
+    for pid in filter(str.isdigit, entries):
+        try:
+            fds = os.listdir(f'/proc/{pid}/fd')
+        except OSError:  # gone, or not ours to look at
+            continue
+        for fd in fds:
+            try:
+                if os.readlink(f'/proc/{pid}/fd/{fd}') in wanted:
+                    pids.append(int(pid))
+                    break
+            except OSError:
+                continue
+    return pids
+
+
+def recording_holder(bag_dir, files=()) -> str:
+    """Why the bag is still being written ('' if it is not): a held recording lock or an open file.
+
+    A recorder (:class:`.writer.BagWriter`) holds an exclusive ``flock`` on ``DIR/.recording.lock``
+    until it closes the bag; the kernel drops it when the recorder dies, so a lock that can be
+    taken is stale. Any process that has one of ``files`` open counts as well.
+    """
+    bag_dir = Path(bag_dir)
+    lock = bag_dir / LOCK_NAME
+    if lock.is_file():
+        try:
+            fd = os.open(lock, os.O_RDONLY)
+        except OSError:
+            fd = -1
+        if fd >= 0:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                pid = lock.read_text(errors='replace').strip() or '?'
+                return f'{bag_dir} is being recorded: its {LOCK_NAME} is held by process {pid}'
+            finally:
+                os.close(fd)
+    pids = _pids_holding(files)
+    if pids:
+        return f'{", ".join(Path(f).name for f in files)} is open in process {", ".join(map(str, pids))}'
+    return ''
 
 
 @dataclass(frozen=True)
@@ -76,7 +169,13 @@ class BagInfo:
         Messages, first and last log (receive) time in ns (0 when empty).
     topics : dict of str to TopicInfo
     problems : list of str
-        Human-readable findings (missing metadata.yaml, truncated tail, ...).
+        Human-readable findings (missing metadata.yaml, truncated tail, damaged chunks, ...).
+    damage : list of ChunkDamage
+        Chunks found unreadable so far (all of them after :meth:`BagReader.verify`).
+    missing : dict of str to int
+        Messages per topic that metadata.yaml (or a file's statistics) lists but that cannot be read.
+    recording : str
+        Non-empty while a recorder still writes the bag (see :func:`recording_holder`).
     """
 
     path: Path
@@ -90,10 +189,25 @@ class BagInfo:
     chunk_count: int = 0
     compression: str = ''
     metadata: dict | None = None
+    damage: list = field(default_factory=list)
+    missing: dict = field(default_factory=dict)
+    recording: str = ''
 
     @property
     def duration_s(self) -> float:
         return (self.end_ns - self.start_ns) * 1e-9 if self.message_count else 0.0
+
+    @property
+    def state(self) -> str:
+        """``recording``, ``damaged`` (unreadable chunks), ``partial`` (messages missing against the
+        metadata), ``unfinished`` (a killed recording: no summary or metadata.yaml) or ``finished``."""
+        if self.recording:
+            return 'recording'
+        if self.damage:
+            return 'damaged'
+        if self.missing:
+            return 'partial'
+        return 'finished' if self.complete else 'unfinished'
 
 
 @dataclass(frozen=True)
@@ -170,14 +284,19 @@ class ScanState:
         self.chunk_count = 0
         self.reached_data_end = False
         self.profile = ''
+        self.damage: list[ChunkDamage] = []
+        self.channels: dict[int, Channel] = {}
+        self._counting = False      # message index records after a damaged chunk: count them
 
 
 def scan_mcap(path, state: ScanState | None = None, messages: bool = True):
     """Yield the schemas, channels, metadata and messages of an MCAP file in file order.
 
     Works on files without a summary or footer (a recording killed by SIGKILL): each top-level
-    record is read only if it is complete; chunks are decompressed and their CRC checked; the scan
-    stops at the first incomplete or corrupt record and says so in ``state``.
+    record is read only if it is complete; chunks are decompressed and their CRC checked. A chunk
+    that fails is skipped and listed in ``state.damage`` (its messages counted from the message
+    index records after it); the scan stops at the first incomplete record or any other corrupt
+    record and says so in ``state``.
 
     Yields
     ------
@@ -209,6 +328,12 @@ def scan_mcap(path, state: ScanState | None = None, messages: bool = True):
                 state.reached_data_end = True
                 state.good_end = pos + 9 + length
                 return
+            if opcode == _OP_MESSAGE_INDEX and state._counting:
+                _count_into(state.damage[-1], fh.read(length), state.channels)
+                pos += 9 + length
+                state.good_end = pos
+                continue
+            state._counting = False
             wanted = opcode in (_OP_SCHEMA, _OP_CHANNEL, _OP_METADATA, _OP_CHUNK, _OP_MESSAGE)
             if not wanted or (opcode in (_OP_CHUNK, _OP_MESSAGE) and not messages):
                 fh.seek(length, io.SEEK_CUR)
@@ -220,21 +345,54 @@ def scan_mcap(path, state: ScanState | None = None, messages: bool = True):
             body = fh.read(length)
             try:
                 records = _parse(opcode, body, length, state)
-            except Exception as exc:  # noqa: BLE001 - any corrupt record ends the scan, reported
-                state.problem = f'corrupt record at byte {pos} (opcode 0x{opcode:02x}): {exc}'
-                return
+            except Exception as exc:  # noqa: BLE001 - a corrupt chunk is skipped, any other record ends the scan
+                if opcode != _OP_CHUNK:
+                    state.problem = f'corrupt record at byte {pos} (opcode 0x{opcode:02x}): {exc}'
+                    return
+                state.damage.append(ChunkDamage(path.name, state.chunk_count, pos, 9 + length, _why(exc)))
+                state.chunk_count += 1
+                state._counting = True
+                records = []
             pos += 9 + length
             state.good_end = pos
+            state.channels.update((r.id, r) for r in records if isinstance(r, Channel))
             yield from records
+
+
+def _why(exc: BaseException) -> str:
+    text = str(exc).strip() or 'garbled record'
+    return f'{type(exc).__name__}: {text}'[:160]
+
+
+def _count_into(damage: ChunkDamage, body: bytes, channels: dict | None = None) -> None:
+    """Add the entries of one message index record (``body``) to a damaged chunk's counts."""
+    try:
+        index = MessageIndex.read(ReadDataStream(io.BytesIO(body)))
+    except Exception:  # noqa: BLE001 - a damaged index too: the count stays unknown
+        damage.counted, damage.error = False, damage.error + '; its message index is damaged too'
+        return
+    channel = (channels or {}).get(index.channel_id)
+    name = channel.topic if channel is not None else f'channel {index.channel_id}'
+    damage.counted = not damage.error.endswith('damaged too')
+    damage.topics[name] = damage.topics.get(name, 0) + len(index.records)
+    times = [t for t, _off in index.records]
+    if times:
+        damage.start_ns = min(times) if not damage.start_ns else min(damage.start_ns, min(times))
+        damage.end_ns = max([damage.end_ns, *times])
+
+
+def _chunk_records(body: bytes) -> list:
+    """The schemas, channels and messages of a chunk record's body; raises if it is damaged."""
+    records = breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(body))), validate_crc=True)
+    return [r for r in records if isinstance(r, (Schema, Channel, Message))]
 
 
 def _parse(opcode: int, body: bytes, length: int, state: ScanState) -> list:
     stream = ReadDataStream(io.BytesIO(body))
     if opcode == _OP_CHUNK:
-        chunk = Chunk.read(stream)
-        records = breakup_chunk(chunk, validate_crc=True)
+        records = _chunk_records(body)
         state.chunk_count += 1
-        return [r for r in records if isinstance(r, (Schema, Channel, Message))]
+        return records
     if opcode == _OP_MESSAGE:
         return [Message.read(stream, length)]
     if opcode == _OP_SCHEMA:
@@ -273,7 +431,7 @@ def _qos_from_metadata(channel) -> list:
 
 
 class _File:
-    """One .mcap file: its schemas, channels, counts, and how to iterate it."""
+    """One .mcap file: its schemas, channels, counts, damaged chunks, and how to iterate it."""
 
     def __init__(self, path: Path):
         self.path = path
@@ -284,6 +442,8 @@ class _File:
                 raise BagError(f'{path} is not an MCAP file (bad magic bytes)')
         self.summary = _read_summary(path)
         self.problems: list[str] = []
+        self.damage: list[ChunkDamage] = []
+        self.verified = False
         self.complete = self.summary is not None and self.summary.statistics is not None
         if self.complete:
             s = self.summary
@@ -295,6 +455,7 @@ class _File:
             self.end_ns = s.statistics.message_end_time
             self.chunk_count = s.statistics.chunk_count
             self.compression = next((c.compression for c in s.chunk_indexes), '')
+            self.chunks = sorted(s.chunk_indexes, key=lambda c: c.chunk_start_offset)
         else:
             self.schemas, self.channels, self.counts = {}, {}, {}
             self.message_count, self.start_ns, self.end_ns = 0, 0, 0
@@ -311,19 +472,106 @@ class _File:
                     self.message_count += 1
             self.chunk_count = state.chunk_count
             self.compression = ''
-            self.problems.append(f'{path.name} has no summary/footer (recording interrupted?): '
+            self.verified = True
+            self.problems.append(f'{path.name} has no summary/footer (recording interrupted, or the file was cut): '
                                  f'{state.problem or "no index"}; read {self.message_count} messages from '
-                                 f'{state.chunk_count} complete chunks; run `projective-servo bag repair`')
+                                 f'{state.chunk_count - len(state.damage)} intact chunks; '
+                                 'run `projective-servo bag repair`')
+            for d in state.damage:
+                self._note(d)
+
+    def _note(self, damage: ChunkDamage) -> None:
+        if any(d.index == damage.index for d in self.damage):
+            return
+        self.damage.append(damage)
+        self.problems.append(damage.describe() + '; `projective-servo bag repair` keeps every intact chunk')
+        log.warning('bag file %s: %s', self.path, damage.describe())
+
+    def _read_chunk(self, fh, k: int, ci) -> list | None:
+        """The records of the file's chunk ``k`` (index entry ``ci``), or None (noted) if it is damaged."""
+        try:
+            fh.seek(ci.chunk_start_offset)
+            head = fh.read(9)
+            opcode, length = struct.unpack('<BQ', head) if len(head) == 9 else (None, 0)
+            if opcode != _OP_CHUNK or 9 + length != ci.chunk_length:
+                raise BagError('its record header was overwritten')
+            return _chunk_records(fh.read(length))
+        except Exception as exc:  # noqa: BLE001 - zstd/lz4/CRC/struct errors: the chunk is damaged
+            damage = ChunkDamage(self.path.name, k, ci.chunk_start_offset, ci.chunk_length, _why(exc),
+                                 start_ns=ci.message_start_time, end_ns=ci.message_end_time)
+            damage.counted = True
+            for offset in ci.message_index_offsets.values():
+                fh.seek(offset)
+                head = fh.read(9)
+                if len(head) < 9 or head[0] != _OP_MESSAGE_INDEX:
+                    damage.counted, damage.error = False, damage.error + '; its message index is damaged too'
+                    break
+                _count_into(damage, fh.read(struct.unpack('<Q', head[1:])[0]), self.channels)
+            self._note(damage)
+            return None
+
+    def verify(self) -> list[ChunkDamage]:
+        """Decompress every chunk and check its CRC; returns (and notes) the damaged ones.
+
+        Afterwards :attr:`readable` holds the exact number of readable messages per channel.
+        """
+        if not self.verified:
+            readable: dict[int, int] = {}
+            with open(self.path, 'rb') as fh:
+                for k, ci in enumerate(self.chunks):
+                    for rec in self._read_chunk(fh, k, ci) or []:
+                        if isinstance(rec, Message):
+                            readable[rec.channel_id] = readable.get(rec.channel_id, 0) + 1
+            self.readable = readable
+            self.verified = True
+        return self.damage
+
+    @property
+    def readable_by_topic(self) -> dict[str, int]:
+        """Readable messages per topic: exact once verified, else the index's counts less known damage."""
+        if self.verified:
+            counts = {self.channels[c].topic: n for c, n in getattr(self, 'readable', self.counts).items()}
+        else:
+            counts = {self.channels[c].topic: n for c, n in self.counts.items() if c in self.channels}
+            for d in self.damage:
+                for topic, n in d.topics.items():
+                    counts[topic] = counts.get(topic, 0) - n
+        return counts
+
+    def _iter_indexed(self, channel_ids: set[int] | None) -> Iterator[tuple[Channel, Message]]:
+        """Messages of a finished file in log-time order, chunk by chunk; damaged chunks skipped."""
+        order = sorted(range(len(self.chunks)), key=lambda k: (self.chunks[k].message_start_time, k))
+        heap: list = []
+        seq = 0
+        with open(self.path, 'rb') as fh:
+            for k in order:
+                ci = self.chunks[k]
+                while heap and heap[0][0] < ci.message_start_time:
+                    yield heapq.heappop(heap)[2:]
+                if channel_ids is not None and not channel_ids & set(ci.message_index_offsets):
+                    continue
+                for rec in self._read_chunk(fh, k, ci) or []:
+                    if isinstance(rec, Message) and (channel_ids is None or rec.channel_id in channel_ids):
+                        heapq.heappush(heap, (rec.log_time, seq, self.channels[rec.channel_id], rec))
+                        seq += 1
+        while heap:
+            yield heapq.heappop(heap)[2:]
+
+    def records(self, state: ScanState | None = None) -> Iterator:
+        """Schemas, channels, then messages of every intact chunk (what repair rewrites)."""
+        if not self.complete:
+            yield from scan_mcap(self.path, state)
+            return
+        yield from self.schemas.values()
+        yield from self.channels.values()
+        for _channel, message in self._iter_indexed(None):
+            yield message
 
     def iter_raw(self, channel_ids: set[int]) -> Iterator[tuple[Channel, Message]]:
+        if not channel_ids:
+            return
         if self.complete:
-            topics = [self.channels[c].topic for c in channel_ids]
-            if not topics:
-                return
-            with open(self.path, 'rb') as fh:
-                for _schema, channel, message in SeekingReader(fh).iter_messages(
-                        topics=topics, log_time_order=True):
-                    yield channel, message
+            yield from self._iter_indexed(channel_ids)
         else:
             for rec in scan_mcap(self.path):
                 if isinstance(rec, Message) and rec.channel_id in channel_ids:
@@ -385,7 +633,46 @@ class BagReader:
                             max(ends, default=0), topics, problems,
                             sum(f.chunk_count for f in self._files),
                             next((f.compression for f in self._files if f.compression), ''),
-                            self._metadata)
+                            self._metadata, recording=recording_holder(self.path, [f.path for f in self._files]))
+        if self.info.recording:
+            problems.insert(0, self.info.recording + ' (what is read now is what it has written so far)')
+        self._account()
+
+    def _account(self) -> None:
+        """Fill ``info.damage`` and ``info.missing``: what metadata or statistics list but cannot be read."""
+        info = self.info
+        expected: dict[str, int] = {}
+        for t in (self._metadata or {}).get('topics_with_message_count', []) or []:
+            name = (t.get('topic_metadata') or {}).get('name')
+            if name is not None and isinstance(t.get('message_count'), int):
+                expected[name] = t['message_count']
+        readable: dict[str, int] = {}
+        for f in self._files:
+            for topic, n in f.readable_by_topic.items():
+                readable[topic] = readable.get(topic, 0) + n
+            if f.complete:
+                for cid, n in f.counts.items():
+                    topic = f.channels[cid].topic if cid in f.channels else str(cid)
+                    expected[topic] = max(expected.get(topic, 0), n)
+        info.damage = [d for f in self._files for d in f.damage]
+        info.missing = {t: n - readable.get(t, 0) for t, n in sorted(expected.items()) if n > readable.get(t, 0)}
+        info.problems[:] = [p for p in info.problems if not p.startswith('messages missing')]
+        for f in self._files:
+            info.problems.extend(p for p in f.problems if p not in info.problems)
+        if info.missing:
+            total = sum(expected.values())
+            lost = sum(info.missing.values())
+            per_topic = ', '.join(f'{t}: {n} of {expected[t]}' for t, n in info.missing.items())
+            last = f'; the readable messages end at log time {info.end_ns} ns' if info.end_ns else ''
+            info.problems.append(f'messages missing: {lost} of the {total} the bag lists cannot be read '
+                                 f'({per_topic}){last}')
+
+    def verify(self) -> BagInfo:
+        """Check every chunk of every file (decompression, CRC); :attr:`info` then lists all damage."""
+        for f in self._files:
+            f.verify()
+        self._account()
+        return self.info
 
     # -- raw -----------------------------------------------------------------------------------
     def topics_of_type(self, msgtype: str) -> list[str]:
@@ -404,6 +691,7 @@ class BagReader:
                 schema = f.schemas.get(channel.schema_id)
                 yield RawMessage(channel.topic, schema.name if schema else '', message.log_time,
                                  message.publish_time, message.data)
+        self._account()  # chunks found damaged on the way are in info now
 
     # -- decoded -------------------------------------------------------------------------------
     @property
@@ -501,6 +789,10 @@ class BagReader:
         return False
 
 
-def bag_info(path) -> BagInfo:
-    """:class:`BagInfo` of a bag directory or ``.mcap`` file (see :class:`BagReader`)."""
-    return BagReader(path).info
+def bag_info(path, verify: bool = True) -> BagInfo:
+    """:class:`BagInfo` of a bag directory or ``.mcap`` file (see :class:`BagReader`).
+
+    With ``verify`` every chunk is decompressed and its CRC checked (:meth:`BagReader.verify`).
+    """
+    reader = BagReader(path)
+    return reader.verify() if verify else reader.info

@@ -1,11 +1,17 @@
-"""Making an interrupted recording a whole bag again (``projective-servo bag repair DIR``).
+"""Making an interrupted or damaged recording a whole bag again (``projective-servo bag repair DIR``).
 
 A recorder killed with SIGKILL leaves an ``.mcap`` file without summary and footer (and the bag
-directory without ``metadata.yaml``). Its completed chunks are intact on disk. Repair reads every
-complete, CRC-valid chunk (:func:`.reader.scan_mcap`), writes their schemas, channels and messages
-(same topics, types, QoS metadata, log and publish times) into a new, indexed MCAP file, keeps the
-original as ``<file>.mcap.truncated`` (nothing stored is ever deleted unless asked), and writes
-``metadata.yaml`` from what the files hold, as ``ros2 bag reindex`` would.
+directory without ``metadata.yaml``). Its completed chunks are intact on disk. A finished file
+can be damaged in the middle (overwritten bytes): its other chunks are intact. Repair reads every
+complete, CRC-valid chunk (:func:`.reader.scan_mcap` or the file's chunk index), writes their
+schemas, channels and messages (same topics, types, QoS metadata, log and publish times) into a
+new, indexed MCAP file, keeps the original as ``<file>.mcap.truncated`` or ``<file>.mcap.damaged``
+(nothing stored is ever deleted unless asked), and writes ``metadata.yaml`` from what the files
+hold, as ``ros2 bag reindex`` would, with the messages it could not recover in ``custom_data``
+(``repair_unreadable_messages``).
+
+A bag that is still being recorded (its recorder holds the lock, or any process has the file
+open, see :func:`.reader.recording_holder`) is refused: nothing is renamed under a live writer.
 """
 from __future__ import annotations
 
@@ -18,8 +24,8 @@ import yaml
 from mcap.records import Channel, Message, Schema
 
 from ..errors import BagError
-from .reader import BagReader, ScanState, _read_summary, resolve_bag, scan_mcap
-from .writer import BagWriter, metadata_dict, qos_profile, write_metadata_yaml
+from .reader import BagReader, ScanState, _File, recording_holder, resolve_bag
+from .writer import LOCK_NAME, BagWriter, metadata_dict, qos_profile, write_metadata_yaml
 
 __all__ = ['RepairReport', 'repair_bag']
 
@@ -33,6 +39,8 @@ class RepairReport:
     backups: list = field(default_factory=list)
     messages_recovered: int = 0
     bytes_dropped: int = 0
+    messages_lost: int = 0
+    damage: list = field(default_factory=list)
     metadata_written: bool = False
     notes: list = field(default_factory=list)
 
@@ -49,8 +57,17 @@ def _profiles(channel: Channel) -> list:
         return []
 
 
-def _rewrite(src: Path, keep_backup: bool, report: RepairReport) -> None:
+def _refuse_if_recording(bag_dir: Path, files) -> None:
+    holder = recording_holder(bag_dir, files)
+    if holder:
+        raise BagError(f'{holder}: not repairing a bag that is still being written; stop the recording '
+                       'first (a finished recording needs no repair)')
+
+
+def _rewrite(source: _File, keep_backup: bool, report: RepairReport) -> None:
+    src = source.path
     state = ScanState(src)
+    damaged = source.complete
     tmp_dir = src.parent / f'.repair-{src.stem}'
     if tmp_dir.exists():
         shutil.rmtree(tmp_dir)
@@ -59,7 +76,7 @@ def _rewrite(src: Path, keep_backup: bool, report: RepairReport) -> None:
     channels: dict[int, Channel] = {}
     count = 0
     try:
-        for rec in scan_mcap(src, state):
+        for rec in source.records(state):
             if isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
@@ -82,10 +99,16 @@ def _rewrite(src: Path, keep_backup: bool, report: RepairReport) -> None:
         shutil.rmtree(tmp_dir, ignore_errors=True)
         raise
     size = src.stat().st_size
-    report.bytes_dropped += max(0, size - state.good_end)
+    if damaged:
+        report.bytes_dropped += sum(d.length for d in source.damage)
+    else:
+        report.bytes_dropped += max(0, size - state.good_end)
+    report.damage.extend(source.damage + state.damage)
+    report.notes.extend(d.describe() for d in source.damage + state.damage)
     if state.problem:
         report.notes.append(f'{src.name}: {state.problem}')
-    backup = src.with_name(src.name + '.truncated')
+    _refuse_if_recording(src.parent, [src])  # again, just before renaming
+    backup = src.with_name(src.name + ('.damaged' if damaged else '.truncated'))
     if keep_backup:
         os.replace(src, backup)
         report.backups.append(backup)
@@ -117,12 +140,16 @@ def repair_bag(path, keep_backup: bool = True, force_metadata: bool = False) -> 
         If the path is not a bag, or a file is empty or not MCAP (nothing can be recovered).
     """
     bag_dir, files, metadata = resolve_bag(path)
-    report = RepairReport(bag_dir)
+    _refuse_if_recording(bag_dir, files)
     for f in files:
         if f.stat().st_size == 0:
             raise BagError(f'{f} is empty (0 bytes): there is nothing to recover')
-        if _read_summary(f) is None:
+    reader = BagReader(path)
+    report = RepairReport(bag_dir, messages_lost=sum(reader.verify().missing.values()))
+    for f in reader._files:
+        if not f.complete or f.damage:
             _rewrite(f, keep_backup, report)
+    (bag_dir / LOCK_NAME).unlink(missing_ok=True)  # a dead recorder's (checked above: not held)
     if metadata is None or report.repaired_files or force_metadata:
         merged: dict[str, dict] = {}
         start, end, total = None, None, 0
@@ -140,7 +167,9 @@ def repair_bag(path, keep_backup: bool = True, force_metadata: bool = False) -> 
                     'type_description_hash': t.type_hash, 'message_count': 0})
                 entry['message_count'] += t.message_count
         topics, start, end = list(merged.values()), start or 0, end or 0
-        custom = (metadata or {}).get('custom_data')
+        custom = dict((metadata or {}).get('custom_data') or {})
+        if report.messages_lost:
+            custom['repair_unreadable_messages'] = str(report.messages_lost)
         meta = metadata_dict(files[0].name, topics, start, end, total,
                              (metadata or {}).get('ros_distro'), custom)
         if len(files) > 1:

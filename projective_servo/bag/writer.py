@@ -21,6 +21,7 @@ the message is dropped and counted per topic; the counts go into the bag's ``cus
 from __future__ import annotations
 
 import collections
+import fcntl
 import os
 import struct
 import threading
@@ -43,6 +44,7 @@ from .msgdefs import (
 __all__ = [
     'DEFAULT_CHUNK_SIZE',
     'INFINITE_NS',
+    'LOCK_NAME',
     'METADATA_VERSION',
     'BagWriter',
     'QueuedBagWriter',
@@ -58,6 +60,8 @@ METADATA_VERSION = 9
 #: rmw's infinite duration (RMW_DURATION_INFINITE = 2**63 - 1 ns), as Fast DDS reports it
 INFINITE_NS = 2**63 - 1
 DEFAULT_CHUNK_SIZE = 768 * 1024  # the mcap C++ writer's default, used by rosbag2
+#: held (flock) by the process recording into a bag directory, removed when the bag is closed
+LOCK_NAME = '.recording.lock'
 QOS_KEYS = ('history', 'depth', 'reliability', 'durability', 'deadline', 'lifespan', 'liveliness',
             'liveliness_lease_duration', 'avoid_ros_namespace_conventions')
 _POLICIES = {
@@ -136,6 +140,31 @@ def header_stamp_ns(data) -> int | None:
     if sec < 0 or nsec >= 1_000_000_000:
         return None
     return sec * 1_000_000_000 + nsec
+
+
+class _RecordingLock:
+    """An exclusive ``flock`` on ``DIR/.recording.lock`` (holding the recorder's pid) while a bag is written.
+
+    The kernel drops the lock when the process dies, however it dies, so a held lock always means
+    a live writer; :func:`.reader.recording_holder` tests it. The file is removed on a clean close.
+    """
+
+    def __init__(self, bag_dir: Path):
+        self.path = bag_dir / LOCK_NAME
+        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(self._fd)
+            raise BagError(f'{bag_dir} is being recorded by another process (its {LOCK_NAME} is held)') from None
+        os.ftruncate(self._fd, 0)
+        os.write(self._fd, f'{os.getpid()}\n'.encode())
+
+    def release(self) -> None:
+        if self._fd >= 0:
+            self.path.unlink(missing_ok=True)
+            os.close(self._fd)
+            self._fd = -1
 
 
 class _DirectFile:  # deliberately not an io.RawIOBase: mcap would wrap that in a BufferedWriter
@@ -260,7 +289,12 @@ class BagWriter:
         self.file_name = f'{self.path.name}_0.mcap'
         self.ros_distro = ros_distro
         self.custom_data = dict(custom_data or {})
-        self._file = _DirectFile(self.path / self.file_name)
+        self._lock = _RecordingLock(self.path)
+        try:
+            self._file = _DirectFile(self.path / self.file_name)
+        except OSError:
+            self._lock.release()
+            raise
         self._mcap = Writer(self._file, chunk_size=int(chunk_size),  # type: ignore[arg-type]  # file-like
                             compression=kinds[compression], enable_crcs=True)
         self._mcap.start(profile=Profile.ROS2, library=f'projective_servo bag writer ({self._library()})')
@@ -381,6 +415,7 @@ class BagWriter:
         self._file.close()
         self.closed = True
         write_metadata_yaml(self.path, info)
+        self._lock.release()
 
     def _check_open(self):
         if self.closed:

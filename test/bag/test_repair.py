@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 
 import pytest
 import yaml
@@ -23,28 +24,27 @@ def _string(text):
 
 
 def _killed_bag(path, n=300):
-    """A recording whose process died: chunks on disk, no summary, no metadata.yaml.
-
-    Returns (payloads, chunk end offsets)."""
-    w = BagWriter(path, chunk_size=1500)
-    w.add_topic('/chatter', 'std_msgs/msg/String', [qos_profile(depth=7)])
-    w.add_topic('/other', 'std_msgs/msg/String', [qos_profile()])
-    payloads = []
-    ends = []
-    for k in range(n):
-        data = _string(f'payload {k:04d}')
-        before = w.mcap_path.stat().st_size
-        w.write('/chatter' if k % 3 else '/other', data, T0 + k * 1000)
-        payloads.append(data)
-        if w.mcap_path.stat().st_size != before:
-            ends.append((w.mcap_path.stat().st_size, k))  # chunk finished by message k... before it
-    # the process "dies" here: no close(), the file is left as it is on disk
-    return payloads, ends
+    """A recording whose process was killed (SIGKILL): chunks on disk, no summary, no metadata.yaml,
+    a lock file nobody holds any more. Returns the payloads written, in order."""
+    payloads = [_string(f'payload {k:04d}') for k in range(n)]
+    pid = os.fork()
+    if pid == 0:  # the recorder: writes, then dies without closing anything
+        try:
+            w = BagWriter(path, chunk_size=1500)
+            w.add_topic('/chatter', 'std_msgs/msg/String', [qos_profile(depth=7)])
+            w.add_topic('/other', 'std_msgs/msg/String', [qos_profile()])
+            for k, data in enumerate(payloads):
+                w.write('/chatter' if k % 3 else '/other', data, T0 + k * 1000)
+        finally:
+            os.kill(os.getpid(), signal.SIGKILL)
+    _pid, status = os.waitpid(pid, 0)
+    assert os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGKILL
+    return payloads
 
 
 def test_killed_recording_is_readable_and_repairable(tmp_path):
     bag = tmp_path / 'killed'
-    payloads, _ends = _killed_bag(bag)
+    payloads = _killed_bag(bag)
     assert not (bag / 'metadata.yaml').exists()
     reader = BagReader(bag)
     assert not reader.info.complete and any('repair' in p for p in reader.info.problems)
@@ -108,7 +108,7 @@ def _count_messages(path, chunk_index) -> int:
 
 def test_corrupt_chunk_stops_the_scan_not_the_reader(tmp_path):
     bag = tmp_path / 'corrupt'
-    payloads, _ = _killed_bag(bag, n=200)
+    payloads = _killed_bag(bag, n=200)
     path = bag / 'corrupt_0.mcap'
     with open(path, 'rb') as fh:
         data = bytearray(fh.read())
