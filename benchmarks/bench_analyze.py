@@ -1,6 +1,6 @@
 """Offline analysis time of a demo-sized bag (issue 7 target: <= 30 s).
 
-A run is simulated without ROS (test/bag/run_fixture.py: the simulator's world with ideal features,
+A run is simulated without ROS (sim_bridge/testing/run_bag.py: the simulator's world with ideal features,
 the paper's acquisition protocol, a closed-loop servoing) and recorded with two 768 x 576 rgb8
 image streams at the camera rate (synthetic frames from bench_recorder), so that the bag has the
 size and the chunk layout of an image-mode demo. Then ``projective-servo analyze`` runs on it:
@@ -18,17 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / 'benchmarks'))
-sys.path.insert(0, str(ROOT / 'test' / 'bag'))
-
-from bench_recorder import synthetic_frames
-from report import write_section
-from run_fixture import write_run_bag
-
+from benchmarks.bench_recorder import synthetic_frames
+from benchmarks.report import write_section
 from projective_servo.bag import bag_info
 from projective_servo.commands.analyze import analyze
+from sim_bridge.testing.run_bag import write_run_bag
 
 
 def main() -> int:

@@ -15,19 +15,13 @@ Medians over seeds.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / 'test' / 'calibration'))
-
-from benchmarks.report import write_section  # noqa: E402
-from projective_servo.calibration import calibrate  # noqa: E402
-from projective_servo.resources import config_file  # noqa: E402
+from benchmarks.report import write_section
+from projective_servo.calibration import calibrate
+from projective_servo.resources import config_file
 
 SIGMAS = (0.1, 0.5, 1.0)
 PROTOCOLS = {'paper (1 motion per joint)': (1.0,), 'multi-angle (+-1/2, +-1)': (-1.0, -0.5, 0.5, 1.0)}
@@ -44,9 +38,8 @@ def _sim_case(rig, fractions, sigma, seed):
 
 
 def _analytic_case(scene, fractions, sigma, seed):
-    from scenes import held_out_rms, truth_started_model
-
     from projective_servo.calibration import trial_poses
+    from sim_bridge.testing.scenes import held_out_rms, truth_started_model
     obs = scene.observations(trial_poses(scene.zero_reference, scene.kinds, scene.amplitudes, fractions), sigma,
                              np.random.default_rng(seed))
     t0 = time.perf_counter()
@@ -77,7 +70,7 @@ def _table(run, seeds, log):
 
 def _timing(runs):
     """40 poses x 7 markers: 6 angles per joint (36) + the zero reference 4 times, sigma = 0.5."""
-    from sim_scenes import SimRig
+    from sim_bridge.testing.sim_rig import SimRig
     rig = SimRig.open(str(config_file('scene_puma.yaml')), zero_task='home')
     rig.amplitudes = rig.amplitudes * 0.5
     poses = rig.protocol((-1.0, -2 / 3, -1 / 3, 1 / 3, 2 / 3, 1.0))
@@ -99,8 +92,8 @@ def main():
     parser.add_argument('--timing-runs', type=int, default=7)
     parser.add_argument('--skip-analytic', action='store_true')
     args = parser.parse_args()
-    from scenes import puma_scene
-    from sim_scenes import SimRig
+    from sim_bridge.testing.scenes import puma_scene
+    from sim_bridge.testing.sim_rig import SimRig
 
     log = print
     rig = SimRig.open(str(config_file('scene_puma.yaml')), zero_task='home')
@@ -115,7 +108,7 @@ def main():
     if not args.skip_analytic:
         scene = puma_scene('paper')
         an_rows, an_verdict = _table(lambda f, s, seed: _analytic_case(scene, f, s, seed), args.seeds, log)
-        body += ['Analytic PUMA-like scene of the tests (`test/calibration/scenes.py`: rig 2.2 m away, 0.3 m '
+        body += ['Analytic PUMA-like scene of the tests (`sim_bridge/testing/scenes.py`: rig 2.2 m away, 0.3 m '
                  'baseline, f = 1000 px), the paper\'s full trial amplitudes 30, 20, 30, 40, 60, 60 deg.', '',
                  *an_rows, '']
     else:

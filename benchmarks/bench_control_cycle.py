@@ -9,21 +9,15 @@ Writes the 'control_cycle' section of BENCHMARKS.md.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'test'))
-
-from synthetic import projective_scene  # noqa: E402
-
-from benchmarks.report import write_section  # noqa: E402
-from projective_servo.control import servo_law  # noqa: E402
-from projective_servo.model import ProjectiveModel  # noqa: E402
-from projective_servo.servo import ServoConfig  # noqa: E402
+from benchmarks.report import write_section
+from projective_servo.control import servo_law
+from projective_servo.model import ProjectiveModel
+from projective_servo.servo import ServoConfig
+from sim_bridge.testing.synthetic import projective_scene
 
 
 def main():

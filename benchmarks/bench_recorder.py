@@ -29,13 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / 'benchmarks'))
-sys.path.insert(0, str(ROOT / 'test'))
-
-from report import write_section
-from ros_testing import DomainLease, ros_environment
+from benchmarks.report import write_section
+from projective_servo.testing import DomainLease, ros_environment
 
 W, H = 768, 576
 TOPICS = ['/stereo/left/image_raw', '/stereo/right/image_raw', '/stereo/features', '/joint_states',

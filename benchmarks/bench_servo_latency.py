@@ -21,17 +21,11 @@ Writes the 'servo_latency' section of BENCHMARKS.md. Targets: median <= 5 ms, p9
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / 'test'))
-sys.path.insert(0, str(REPO / 'test' / 'servo'))
 
 from benchmarks.report import write_section
 
@@ -50,13 +44,14 @@ def main():
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from ros_testing import DomainLease, NodeProcess, ros_environment, spin_until
     from sensor_msgs.msg import JointState, PointCloud2
-    from servo_truth import true_model
     from std_msgs.msg import Float64MultiArray
     from std_srvs.srv import Trigger
 
+    from projective_servo.launching import NodeProcess
     from projective_servo.nodes.conversions import features_to_msg, stamp_to_sec
+    from projective_servo.testing import DomainLease, ros_environment, spin_until
+    from sim_bridge.testing.truth import true_model
     from sim_bridge.world import StereoArmWorld
 
     world = StereoArmWorld(render=False)

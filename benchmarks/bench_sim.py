@@ -16,14 +16,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / 'benchmarks'))
-sys.path.insert(0, str(ROOT / 'test'))
+from projective_servo.resources import config_file
 
 _SUBSCRIBER = r'''
 import sys, time, rclpy
@@ -65,10 +61,8 @@ def _node_frames(frames: int) -> tuple[list, int]:
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
-    from ros_testing import (
-        DomainLease,  # test/ros_testing.py: a ROS_DOMAIN_ID no test is using
-    )
 
+    from projective_servo.testing import DomainLease  # a ROS_DOMAIN_ID no test is using
     from sim_bridge.sim_node import StereoArmSimNode
     lease = DomainLease()
     domain = lease.__enter__()
@@ -111,7 +105,7 @@ def main(argv=None) -> int:
     parser.add_argument('--frames', type=int, default=100)
     args = parser.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(ROOT / 'config' / 'fastdds_profile.xml'))
+    os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(config_file('fastdds_profile.xml')))
     os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='bench_sim_log'))
     load_before = os.getloadavg()[0]
     serial = _world_render(False, args.frames)
@@ -131,7 +125,7 @@ def main(argv=None) -> int:
         f'in the node run. Load average (1 min) {load_before:.1f} before, {load_after:.1f} after, on 2 cores: the '
         'parallel helper only helps when a second core is free. Target: >= 20 pairs per wall second.')
     print(body)
-    from report import write_section
+    from benchmarks.report import write_section
     write_section('sim', 'Simulator: stereo pairs per second', body, command=f'python benchmarks/bench_sim.py --frames {args.frames}')
     return 0
 

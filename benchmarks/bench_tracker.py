@@ -13,25 +13,21 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import yaml
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from benchmarks.report import write_section  # noqa: E402
-from projective_servo.nodes.conversions import (  # noqa: E402
+from benchmarks.report import write_section
+from projective_servo.nodes.conversions import (
     features_to_msg,
     image_from_msg,
     image_to_msg,
     sec_to_stamp,
 )
-from projective_servo.resources import config_file  # noqa: E402
-from projective_servo.tracking import StereoTracker, tracker_from_parameters  # noqa: E402
-from sim_bridge.world import StereoArmWorld  # noqa: E402
+from projective_servo.resources import config_file
+from projective_servo.tracking import StereoTracker, tracker_from_parameters
+from sim_bridge.world import StereoArmWorld
 
 
 def render_tasks(world, frames):

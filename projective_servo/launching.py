@@ -90,19 +90,34 @@ class NodeSpec:
 
 
 class NodeProcess:
-    """A running node; its output goes to ``log_path``."""
+    """A node (or any ``python -m`` module) running as a child process, stopped by its PID.
 
-    def __init__(self, spec: NodeSpec, log_path: Path, env: dict | None = None):
-        self.spec = spec
-        self.log_path = Path(log_path)
-        self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        self._log = open(self.log_path, 'w')
+    ``target`` is a :class:`NodeSpec`, or a module name followed by its command-line ``args``
+    (``NodeProcess('projective_servo.nodes.servo_node', '--ros-args', '-p', 'gain:=0.2')``). The
+    child gets this process's environment updated with ``env``, the source tree on PYTHONPATH, its own
+    session (so the whole group can be killed), and writes stdout and stderr to ``log_path`` (discarded
+    when None). Usable as a context manager that stops it.
+    """
+
+    def __init__(self, target: NodeSpec | str, *args: str, log_path: Path | str | None = None,
+                 env: dict | None = None):
+        if isinstance(target, NodeSpec):
+            self.spec: NodeSpec | None = target
+            self.name = target.executable
+            command = target.command() + list(args)
+        else:
+            self.spec, self.name = None, target
+            command = [sys.executable, '-m', target, *args]
+        self.log_path = Path(log_path) if log_path is not None else None
+        if self.log_path is not None:
+            self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.log_path, 'w') if self.log_path is not None else None
         full_env = dict(os.environ)
         repo = str(Path(__file__).resolve().parent.parent)
         full_env['PYTHONPATH'] = repo + (os.pathsep + full_env['PYTHONPATH'] if full_env.get('PYTHONPATH') else '')
         full_env.update(env or {})
-        self.proc = subprocess.Popen(spec.command(), env=full_env, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True)
+        self.proc = subprocess.Popen(command, env=full_env, stdout=self._log or subprocess.DEVNULL,
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
 
     @property
     def pid(self) -> int:
@@ -111,23 +126,32 @@ class NodeProcess:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
-    def stop(self, grace: float = 10.0) -> int:
-        """SIGINT, wait up to ``grace`` s, then SIGKILL the process group; returns the exit code."""
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+        """Send ``sig``, wait up to ``timeout`` s, then SIGKILL the process group; returns the exit code."""
         if self.alive():
             try:
-                self.proc.send_signal(signal.SIGINT)
-                self.proc.wait(grace)
+                self.proc.send_signal(sig)
+                self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
                 try:
                     os.killpg(self.proc.pid, signal.SIGKILL)
                 except ProcessLookupError:
                     pass
                 self.proc.wait(5)
-        self._log.close()
+        if self._log is not None:
+            self._log.close()
+            self._log = None
         return self.proc.returncode
 
     def output(self) -> str:
-        return self.log_path.read_text() if self.log_path.exists() else ''
+        """Everything the process wrote so far ('' without a log file)."""
+        return self.log_path.read_text() if self.log_path is not None and self.log_path.exists() else ''
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
 
 
 class Launcher:
@@ -139,7 +163,7 @@ class Launcher:
         self.processes: list[NodeProcess] = []
 
     def start(self, spec: NodeSpec) -> NodeProcess:
-        proc = NodeProcess(spec, self.log_dir / f'{spec.executable}.log', self.env)
+        proc = NodeProcess(spec, log_path=self.log_dir / f'{spec.executable}.log', env=self.env)
         self.processes.append(proc)
         return proc
 
@@ -148,12 +172,12 @@ class Launcher:
         for p in self.processes:
             if not p.alive():
                 tail = '\n'.join(p.output().splitlines()[-15:])
-                raise RuntimeError(f'{p.spec.executable} exited with code {p.proc.returncode}:\n{tail}')
+                raise RuntimeError(f'{p.name} exited with code {p.proc.returncode}:\n{tail}')
 
     def stop_all(self, grace: float = 10.0) -> dict:
         codes = {}
         for p in reversed(self.processes):
-            codes[p.spec.executable] = p.stop(grace)
+            codes[p.name] = p.stop(timeout=grace)
         return codes
 
     def __enter__(self):

@@ -24,6 +24,8 @@ Modules
                 teaching by showing, servoing with every method, evaluation against the truth and
                 the Cramér–Rao bound; report and figures.
 ``_render_worker``  the helper process that renders the right camera (``parallel=True``): both sides.
+``testing``     (a package) the helpers of the tests and benchmarks that know the metric truth: synthetic
+                metric chains, analytic calibration scenes, exact models, a recorded run, sphere images.
 
 Shipped scenes: ``config/scene_puma.yaml`` (the paper's set-up, default), ``config/scene_kuka.yaml``
 (pybullet_data's KUKA iiwa, 7R, meshes), ``config/scene_prismatic.yaml`` (7 joints, 2 prismatic).

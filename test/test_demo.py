@@ -8,12 +8,14 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
-from ros_testing import REPO
 
 from projective_servo.model import ProjectiveModel
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.slow

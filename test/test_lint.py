@@ -1,13 +1,14 @@
 """Static checks as part of the suite: ruff over the tree (ruff.toml), mypy over the core."""
 import subprocess
 import sys
+from pathlib import Path
 
-from ros_testing import REPO
+REPO = Path(__file__).resolve().parent.parent
 
 CORE = ['projective_servo/' + name for name in (
     'chain.py', 'control.py', 'displacement.py', 'epipolar.py', 'errors.py', 'features.py', 'files.py',
     'goal.py', 'joints.py', 'model.py', 'observations.py', 'servo.py', 'servo_config.py', 'tracking.py',
-    'launching.py', 'resources.py', 'calibration', 'bag')]
+    'launching.py', 'resources.py', 'testing.py', 'calibration', 'bag')]
 
 
 def test_ruff_is_clean():

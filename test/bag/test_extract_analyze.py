@@ -1,6 +1,6 @@
 """Extraction of a recorded run (acquisition views, servo phase) and the offline analysis.
 
-The run is simulated without ROS (run_fixture.py): the acquisition's true views are known, so the
+The run is simulated without ROS (sim_bridge/testing/run_bag.py): the acquisition's true views are known, so the
 views rebuilt from the bag must equal them, and the calibration re-run on them must reproduce the
 model recorded in the run.
 """
@@ -11,7 +11,6 @@ import logging
 
 import numpy as np
 import pytest
-from run_fixture import COMMAND_DELAY_NS, FEATURE_DELAY_NS, JOINT_DELAY_NS, T0, write_run_bag
 
 from projective_servo.bag import BagWriter, qos_profile
 from projective_servo.bag.extract import (
@@ -29,6 +28,7 @@ from projective_servo.bag.extract import (
 from projective_servo.cli import main as cli
 from projective_servo.commands.analyze import analyze
 from projective_servo.errors import BagError
+from sim_bridge.testing.run_bag import COMMAND_DELAY_NS, FEATURE_DELAY_NS, JOINT_DELAY_NS, T0, write_run_bag
 
 
 @pytest.fixture(scope='module')

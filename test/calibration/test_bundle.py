@@ -1,6 +1,5 @@
 """Shared-rig bundle adjustment: analytic Jacobian, gauge, truth-started optimum."""
 import numpy as np
-from scenes import rail_puma_scene, truth_state
 from scipy import sparse
 
 from projective_servo.calibration.bundle import (
@@ -13,6 +12,7 @@ from projective_servo.calibration.bundle import (
 )
 from projective_servo.calibration.protocol import multi_angle_protocol
 from projective_servo.model import JointSpec, ProjectiveModel
+from sim_bridge.testing.scenes import rail_puma_scene, truth_state
 
 
 def _problem(rng, missing=0.1):

@@ -1,10 +1,10 @@
 """``projective-servo calibrate``: OBS.json -> MODEL.yaml, and clear errors."""
 import numpy as np
-from scenes import held_out_rms, puma_scene
 
 from projective_servo.calibration import multi_angle_protocol
 from projective_servo.cli import main
 from projective_servo.model import ProjectiveModel
+from sim_bridge.testing.scenes import held_out_rms, puma_scene
 
 
 def test_calibrate_command_writes_a_model(tmp_path, capsys):
@@ -36,13 +36,10 @@ def test_calibrate_command_reports_degenerate_input(tmp_path, capsys):
 
 def test_calibrate_command_from_a_recorded_acquisition(tmp_path, monkeypatch):
     import dataclasses
-    import sys
-    from pathlib import Path
 
     import sim_bridge.scene
     from projective_servo.calibration import pipeline
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'bag'))
-    from run_fixture import write_run_bag
+    from sim_bridge.testing.run_bag import write_run_bag
     # the simulated tracker publishes ids other than 0..N-1 (and the recorded run's model has them)
     default_ids = sim_bridge.scene.Scene.marker_ids.fget
     monkeypatch.setattr(sim_bridge.scene.Scene, 'marker_ids',

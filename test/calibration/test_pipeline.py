@@ -5,18 +5,18 @@ that of the same bundle adjustment started from the truth.
 """
 import numpy as np
 import pytest
-from scenes import (
+
+from projective_servo.calibration import calibrate, multi_angle_protocol, paper_protocol
+from projective_servo.errors import CalibrationError
+from projective_servo.model import ProjectiveModel
+from projective_servo.observations import Observations
+from sim_bridge.testing.scenes import (
     held_out_rms,
     planar_scene,
     puma_scene,
     rail_puma_scene,
     truth_started_model,
 )
-
-from projective_servo.calibration import calibrate, multi_angle_protocol, paper_protocol
-from projective_servo.errors import CalibrationError
-from projective_servo.model import ProjectiveModel
-from projective_servo.observations import Observations
 
 MULTI = (-1.0, -0.5, 0.5, 1.0)
 
@@ -149,7 +149,7 @@ def test_views_moving_several_joints_join_the_bundle_adjustment():
 
 
 def _sub_chain(idx, kinds=None):
-    from scenes import Scene
+    from sim_bridge.testing.scenes import Scene
     base = puma_scene('paper')
     k = [base.kinds[i] for i in idx] if kinds is None else kinds
     amp = base.amplitudes[idx] if kinds is None else np.where(np.array(k) == 'revolute', 0.4, 0.1)

@@ -3,10 +3,10 @@
 simulator's true projections, beside the truth-started bundle adjustment."""
 import numpy as np
 import pytest
-from sim_scenes import SimRig
 
 from projective_servo.calibration import calibrate
 from projective_servo.resources import config_file
+from sim_bridge.testing.sim_rig import SimRig
 
 MULTI = (-1.0, -0.5, 0.5, 1.0)
 

@@ -1,6 +1,5 @@
 """Closed-form upgrade: plane at infinity and W (sections 4.1, 4.3)."""
 import numpy as np
-from scenes import planar_scene, puma_scene, rail_puma_scene, truth_state
 
 from projective_servo.calibration.bundle import twist_generators
 from projective_servo.calibration.upgrade import (
@@ -8,6 +7,7 @@ from projective_servo.calibration.upgrade import (
     plane_at_infinity,
     twist_from_generator,
 )
+from sim_bridge.testing.scenes import planar_scene, puma_scene, rail_puma_scene, truth_state
 
 
 def _projective(G, rng):

@@ -4,7 +4,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
-from synthetic import (
+
+from projective_servo.chain import element_displacements, image_jacobian, point_jacobian, project, stack_views
+from projective_servo.errors import InputError
+from sim_bridge.testing.synthetic import (
     conjugate,
     metric_chain_points,
     pixels,
@@ -13,9 +16,6 @@ from synthetic import (
     random_projective_frame,
     random_revolute_twist,
 )
-
-from projective_servo.chain import element_displacements, image_jacobian, point_jacobian, project, stack_views
-from projective_servo.errors import InputError
 
 seeds = st.integers(0, 2**32 - 1)
 

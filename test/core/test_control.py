@@ -1,7 +1,6 @@
 """The control steps (projective_servo.control): error, Jacobian, the law (eq. 47), safety scales, progress."""
 import numpy as np
 import pytest
-from synthetic import projective_scene
 
 from projective_servo.chain import image_jacobian
 from projective_servo.control import (
@@ -24,6 +23,7 @@ from projective_servo.control import (
 )
 from projective_servo.errors import InputError
 from projective_servo.features import StereoFeatures
+from sim_bridge.testing.synthetic import projective_scene
 
 
 def test_plain_pseudo_inverse_when_well_conditioned():

@@ -4,7 +4,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
-from synthetic import conjugate, prismatic_twist, random_projective_frame, random_revolute_twist, random_rigid
 
 from projective_servo.errors import DegenerateError, InputError
 from projective_servo.joints import (
@@ -18,6 +17,13 @@ from projective_servo.joints import (
     ptrans_exp,
     ptrans_generator,
     ptrans_log,
+)
+from projective_servo.testing import random_projective_frame
+from sim_bridge.testing.synthetic import (
+    conjugate,
+    prismatic_twist,
+    random_revolute_twist,
+    random_rigid,
 )
 
 seeds = st.integers(0, 2**32 - 1)

@@ -2,8 +2,14 @@
 import numpy as np
 import pytest
 
-from projective_servo.loop_quality import (error_growths, joint_overshoot, joint_path_ratio, loop_quality,
-                                           path_deviation, settling_time)
+from projective_servo.loop_quality import (
+    error_growths,
+    joint_overshoot,
+    joint_path_ratio,
+    loop_quality,
+    path_deviation,
+    settling_time,
+)
 
 
 def test_overshoot_is_the_fraction_of_travel_past_the_goal():

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 import yaml
-from synthetic import metric_chain_points, pixels, projective_scene
 
 from projective_servo.errors import InputError, ModelFileError
 from projective_servo.model import FORMAT, ProjectiveModel
+from sim_bridge.testing.synthetic import metric_chain_points, pixels, projective_scene
 
 
 @pytest.fixture

@@ -1,14 +1,12 @@
 """Node ``calibrator``: in-process, with a test double of the arm and the camera.
 
 The double follows each trajectory point at once and publishes /joint_states (with velocities)
-and /stereo/features of an analytic PUMA-like scene (test/calibration/scenes.py, seeded noise)
+and /stereo/features of an analytic PUMA-like scene (sim_bridge/testing/scenes.py, seeded noise)
 on the same clock, so the node runs the whole protocol: move, settle, average, estimate, publish.
 """
 from __future__ import annotations
 
 import re
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,8 +15,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_testing import spin_until
 from sensor_msgs.msg import JointState
+from sensor_msgs.msg import PointCloud2 as PointCloud2Type
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -29,9 +27,8 @@ from projective_servo.model import ProjectiveModel
 from projective_servo.nodes.calibrator_node import PARAMETERS, CalibratorNode
 from projective_servo.nodes.conversions import features_to_msg
 from projective_servo.observations import Observations
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'calibration'))
-from scenes import held_out_rms, puma_scene
+from projective_servo.testing import spin_until
+from sim_bridge.testing.scenes import held_out_rms, puma_scene
 
 
 class ArmDouble(Node):
@@ -73,9 +70,6 @@ class ArmDouble(Node):
                 left[:], right[:] = np.nan, np.nan
             f = StereoFeatures(0.0, np.arange(len(left)) + 10, left, right)
             self.f_pub.publish(features_to_msg(f, stamp=stamp))
-
-
-from sensor_msgs.msg import PointCloud2 as PointCloud2Type
 
 
 def _node(ros_context, scene, tmp_path, **params):

@@ -11,12 +11,12 @@ import numpy as np
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from ros_testing import spin_until
 from std_srvs.srv import Trigger
 
 from projective_servo.calibration import default_amplitudes
 from projective_servo.model import ProjectiveModel
 from projective_servo.nodes.calibrator_node import CalibratorNode
+from projective_servo.testing import spin_until
 
 
 def test_acquisition_with_the_simulator(ros_context, tmp_path):

@@ -11,17 +11,18 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
-from ros_testing import NodeProcess, spin_until
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from projective_servo.bag import BagWriter, qos_profile
+from projective_servo.launching import NodeProcess
 from projective_servo.nodes.player_node import (
     COMMAND_TOPICS,
     PlayerNode,
     playback_topics,
 )
+from projective_servo.testing import spin_until
 
 T0 = 1_700_000_000_000_000_000
 RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)

@@ -15,14 +15,15 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from ros_testing import NodeProcess, spin_until
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
 
 from projective_servo.bag import BagReader, repair_bag
 from projective_servo.errors import BagError
+from projective_servo.launching import NodeProcess
 from projective_servo.nodes.recorder_node import RecorderNode
+from projective_servo.testing import spin_until
 
 RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
 

@@ -4,14 +4,12 @@ Each cycle the test publishes the world's joint states (in reversed, i.e. not th
 and a noisy ideal feature frame (sigma = 0.5 px, seeded), spins until the servo's status for that
 frame arrives, applies the command the servo published to the world and steps it by one frame:
 deterministic, and fast (no rendering, no second process). The model is the world's exact
-projective model (test/servo/servo_truth.py) published on /projective_model.
+projective model (sim_bridge/testing/truth.py) published on /projective_model.
 """
 from __future__ import annotations
 
 import math
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,7 +19,6 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_testing import spin_until
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
@@ -32,20 +29,11 @@ from projective_servo.nodes.conversions import features_to_msg, sec_to_stamp
 from projective_servo.nodes.servo_node import NODE_PARAMETERS, PARAMETERS, ServoNode
 from projective_servo.resources import config_file
 from projective_servo.servo import ServoController, ServoState
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'servo'))
-from servo_truth import cramer_rao_bound, true_model
+from projective_servo.testing import spin_until
+from sim_bridge.testing.truth import cramer_rao_bound, true_model
 
 SIGMA = 0.5
 INPUT_TIMEOUT = 2.0     # s; the staleness tests do not depend on the value
-
-
-@pytest.fixture(scope='module')
-def world():
-    from sim_bridge.world import StereoArmWorld
-    w = StereoArmWorld(render=False)
-    yield w
-    w.close()
 
 
 @pytest.fixture(scope='module')
@@ -584,7 +572,7 @@ def test_stop_for_exit_leaves_one_zero_only_when_needed(make_rig):
 
 
 def test_executable_refuses_bad_parameters(ros_domain, tmp_path):
-    from ros_testing import NodeProcess
+    from projective_servo.launching import NodeProcess
     log = tmp_path / 'servo.log'
     proc = NodeProcess('projective_servo.nodes.servo_node', '--ros-args', '-p', 'singularity_slow_threshold:=500.0',
                        '-p', 'singularity_halt_threshold:=400.0', log_path=log)

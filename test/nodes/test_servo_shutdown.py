@@ -12,32 +12,21 @@ publishes nothing on its way out is checked in-process: test_servo_node.py, stop
 from __future__ import annotations
 
 import signal
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from ros_testing import NodeProcess, spin_until
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from projective_servo.launching import NodeProcess
 from projective_servo.nodes.conversions import features_to_msg
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'servo'))
-from servo_truth import true_model
-
-
-@pytest.fixture(scope='module')
-def world():
-    from sim_bridge.world import StereoArmWorld
-    w = StereoArmWorld(render=False)
-    yield w
-    w.close()
+from projective_servo.testing import spin_until
+from sim_bridge.testing.truth import true_model
 
 
 @pytest.fixture(scope='module')

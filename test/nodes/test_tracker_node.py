@@ -2,9 +2,6 @@
 pixel noise, model predictions, debug image. In-process, on synthetic sphere images."""
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 import yaml
@@ -12,7 +9,6 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_testing import spin_until
 from sensor_msgs.msg import Image, JointState, PointCloud2
 from std_msgs.msg import String
 
@@ -28,10 +24,9 @@ from projective_servo.nodes.tracker_node import (
     TrackerNode,
 )
 from projective_servo.resources import config_file
+from projective_servo.testing import spin_until
 from projective_servo.tracking import MARKER_GATE_NAMES, TRACKER_SETTING_NAMES
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'tracking'))
-from tracking_images import draw_spheres
+from sim_bridge.testing.images import draw_spheres
 
 SHAPE = (240, 320)
 COLOURS = [(255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 0), (255, 0, 255), (0, 255, 255), (255, 128, 0)]

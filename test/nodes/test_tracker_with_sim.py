@@ -7,12 +7,13 @@ import numpy as np
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from ros_testing import NodeProcess, spin_until
 from sensor_msgs.msg import PointCloud2
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from projective_servo.launching import NodeProcess
 from projective_servo.nodes.conversions import features_from_msg
 from projective_servo.resources import config_file
+from projective_servo.testing import spin_until
 from sim_bridge.scene import load_scene
 from sim_bridge.world import StereoArmWorld
 

@@ -15,7 +15,6 @@ joint-space accuracy check cannot credit; see test_mirrored_elbow_reaches_the_go
 """
 import numpy as np
 import pytest
-from servo_truth import cramer_rao_bound, true_model
 
 from projective_servo.servo import (
     ServoConfig,
@@ -23,17 +22,10 @@ from projective_servo.servo import (
     ServoState,
     average_frames,
 )
+from sim_bridge.testing.truth import cramer_rao_bound, true_model
 
 SIGMA = 0.5
 GOAL_FRAMES = 10
-
-
-@pytest.fixture(scope='module')
-def world():
-    from sim_bridge.world import StereoArmWorld
-    w = StereoArmWorld(render=False)
-    yield w
-    w.close()
 
 
 @pytest.fixture(scope='module')

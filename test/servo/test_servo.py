@@ -1,6 +1,6 @@
 """The pure servo controller (projective_servo.servo): the law, its states and its safety layer.
 
-The plant is the synthetic PUMA-like scene of test/synthetic.py seen through its own exact model
+The plant is the synthetic PUMA-like scene of sim_bridge/testing/synthetic.py seen through its own exact model
 (pixels = model.predict(q) + noise), integrated as q += qdot dt, one frame per 50 ms.
 """
 import itertools
@@ -8,7 +8,6 @@ import math
 
 import numpy as np
 import pytest
-from synthetic import projective_scene
 
 from projective_servo.errors import InputError
 from projective_servo.features import StereoFeatures
@@ -27,6 +26,7 @@ from projective_servo.servo import (
     fit_configuration,
     minimum_markers,
 )
+from sim_bridge.testing.synthetic import projective_scene
 
 DT = 0.05
 JOINTS = tuple(f'joint{k}' for k in range(1, 7))

@@ -7,14 +7,6 @@ from projective_servo.servo import ServoConfig, ServoController
 from sim_bridge.baselines import BroydenJacobian, TrueJacobian, explore_jacobian
 from sim_bridge.evaluation import true_image_jacobian
 from sim_bridge.study import run_case
-from sim_bridge.world import StereoArmWorld
-
-
-@pytest.fixture(scope='module')
-def world():
-    w = StereoArmWorld(render=False)
-    yield w
-    w.close()
 
 
 def _broyden(J0, noise=0.5, **kw):

@@ -9,14 +9,6 @@ from sim_bridge.evaluation import (
     tool_pose_error,
     true_image_jacobian,
 )
-from sim_bridge.world import StereoArmWorld
-
-
-@pytest.fixture(scope='module')
-def world():
-    w = StereoArmWorld(render=False)
-    yield w
-    w.close()
 
 
 def _stack(world, q):

@@ -8,19 +8,20 @@ from builtin_interfaces.msg import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from ros_testing import NodeProcess, spin_until
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from projective_servo.errors import InputError
+from projective_servo.launching import NodeProcess
 from projective_servo.nodes.conversions import (
     features_from_msg,
     image_from_msg,
     stamp_to_sec,
 )
 from projective_servo.resources import config_file
+from projective_servo.testing import spin_until
 from sim_bridge.messages import camera_matrix_from_info, markers_from_msg
 from sim_bridge.sim_node import TRAJECTORY_TOPIC, VELOCITY_TOPIC, StereoArmSimNode
 

@@ -19,14 +19,6 @@ from sim_bridge.study import (
     summarize,
     write_report,
 )
-from sim_bridge.world import StereoArmWorld
-
-
-@pytest.fixture(scope='module')
-def world():
-    w = StereoArmWorld(render=False)
-    yield w
-    w.close()
 
 
 @pytest.fixture(scope='module')

@@ -1,12 +1,7 @@
 """The tracker core on synthetic images of shaded, anti-aliased spheres with known centres."""
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from tracking_images import COLOURS, draw_spheres, fill_rect
 
 from projective_servo.errors import InputError
 from projective_servo.features import StereoFeatures
@@ -22,6 +17,7 @@ from projective_servo.tracking import (
     markers_from_arrays,
     predict_markers,
 )
+from sim_bridge.testing.images import COLOURS, draw_spheres, fill_rect
 
 SHAPE = (576, 768)
 FLAT = [c for rgb in COLOURS for c in rgb]

@@ -8,20 +8,14 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
+from projective_servo.testing import random_projective_frame
+
 
 def random_rigid(rng, translation_scale=0.5):
     T = np.eye(4)
     T[:3, :3] = Rotation.random(random_state=rng).as_matrix()
     T[:3, 3] = rng.normal(scale=translation_scale, size=3)
     return T
-
-
-def random_projective_frame(rng, max_condition=50.0):
-    """A random well-conditioned 4x4 homography (the PE-link H_PE of eq. 4)."""
-    while True:
-        H = np.eye(4) + 0.5 * rng.normal(size=(4, 4))
-        if np.linalg.cond(H) < max_condition and np.linalg.det(H) > 0:
-            return H
 
 
 def skew(w):

@@ -12,6 +12,7 @@ import numpy as np
 from scipy.linalg import logm
 
 from projective_servo.model import ProjectiveModel
+from projective_servo.testing import random_projective_frame
 
 
 def _pose(world):
@@ -19,14 +20,6 @@ def _pose(world):
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, pos
     return T
-
-
-def random_projective_frame(rng, max_condition=50.0):
-    """A random well-conditioned 4x4 homography with positive determinant."""
-    while True:
-        H = np.eye(4) + 0.5 * rng.normal(size=(4, 4))
-        if np.linalg.cond(H) < max_condition and np.linalg.det(H) > 0:
-            return H
 
 
 def true_model(world, rng=None, zero_reference=None, trial=0.2) -> ProjectiveModel:

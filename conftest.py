@@ -1,16 +1,21 @@
-"""Shared fixtures: an isolated ROS 2 domain per test, and helpers for processes and spinning."""
+"""The one conftest of the repository: fixtures every test may use, and the hypothesis profile.
+
+* ``ros_domain``: a ROS_DOMAIN_ID no other test (of this or a concurrent run) uses, with the
+  environment of :func:`projective_servo.testing.ros_environment` set for the test;
+* ``ros_context``: an initialised rclpy Context on that domain, shut down afterwards;
+* ``world``: a simulated :class:`~sim_bridge.world.StereoArmWorld` (default scene, no rendering),
+  one per test module; a module that needs another world overrides the fixture.
+
+Helpers are importable modules of the packages (:mod:`projective_servo.testing`,
+:mod:`sim_bridge.testing`, :mod:`projective_servo.launching`): no test edits ``sys.path``.
+"""
 from __future__ import annotations
 
 import os
-import sys
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO / 'test'))
-
-from ros_testing import DomainLease, ros_environment  # noqa: E402
+from projective_servo.testing import DomainLease, ros_environment
 
 try:
     from hypothesis import HealthCheck, settings
@@ -49,3 +54,11 @@ def ros_context(ros_domain):
         yield context
     finally:
         rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture(scope='module')
+def world():
+    """The simulated arm and rig of the default scene, without rendering; closed after the module."""
+    from sim_bridge.world import StereoArmWorld
+    with StereoArmWorld(render=False) as w:
+        yield w

@@ -1,0 +1,15 @@
+"""Helpers of the test suite and the benchmarks that know the metric truth (tests may; the core may not).
+
+Modules
+-------
+``synthetic``  metric rigid motions, twists, a PUMA-like chain and the paper's rig in plain linear
+               algebra (no simulator), and :func:`~sim_bridge.testing.synthetic.projective_scene`,
+               the same seen in a random projective frame.
+``scenes``     analytic calibration scenes (a metric chain and pinhole rig) producing observations.
+``sim_rig``    :class:`~sim_bridge.testing.sim_rig.SimRig`: calibration observations from the simulator.
+``truth``      the exact projective model of a simulated world, the Cramér–Rao bound of the joints.
+``run_bag``    a recorded run (acquisition and servoing) written into a bag without ROS.
+``images``     synthetic images of shaded spheres with known centres, for the tracker.
+
+The simulator world the tests share is the ``world`` fixture of the root ``conftest.py``.
+"""

@@ -1,5 +1,0 @@
-"""Calibration tests: the scene generators of this folder are importable as plain modules."""
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))

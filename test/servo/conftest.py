@@ -1,5 +1,0 @@
-"""Make the servo tests' helper module (servo_truth) importable."""
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
