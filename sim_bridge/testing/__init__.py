@@ -7,6 +7,7 @@ Modules
                the same seen in a random projective frame.
 ``scenes``     analytic calibration scenes (a metric chain and pinhole rig) producing observations.
 ``sim_rig``    :class:`~sim_bridge.testing.sim_rig.SimRig`: calibration observations from the simulator.
+``servo_plant``  the servo tests' plant: that scene's exact model, a start and a goal, noisy frames.
 ``truth``      the exact projective model of a simulated world, the Cramér–Rao bound of the joints.
 ``run_bag``    a recorded run (acquisition and servoing) written into a bag without ROS.
 ``images``     synthetic images of shaded spheres with known centres, for the tracker.

@@ -1,12 +1,16 @@
 """Teaching by showing without ROS: GoalCapture averages frames into the controller's goal."""
 import numpy as np
 import pytest
-from test_servo import JOINTS, Q_GOAL, Q_START, frame
-from test_servo import model as model  # noqa: F401 - the fixture
 
 from projective_servo.errors import InputError
 from projective_servo.goal import GoalCapture, average_frames
 from projective_servo.servo import ServoConfig, ServoController
+from sim_bridge.testing.servo_plant import JOINTS, Q_GOAL, Q_START, frame, plant_model
+
+
+@pytest.fixture
+def model():
+    return plant_model()
 
 
 def test_capture_averages_frames_and_joint_values_into_the_goal(model):

@@ -1,7 +1,7 @@
 """The pure servo controller (projective_servo.servo): the law, its states and its safety layer.
 
-The plant is the synthetic PUMA-like scene of sim_bridge/testing/synthetic.py seen through its own exact model
-(pixels = model.predict(q) + noise), integrated as q += qdot dt, one frame per 50 ms.
+The plant (sim_bridge/testing/servo_plant.py) is the synthetic PUMA-like scene seen through its own exact
+model (pixels = model.predict(q) + noise), integrated as q += qdot dt, one frame per 50 ms.
 """
 import itertools
 import math
@@ -11,7 +11,6 @@ import pytest
 
 from projective_servo.errors import InputError
 from projective_servo.features import StereoFeatures
-from projective_servo.model import ProjectiveModel
 from projective_servo.servo import (
     ERROR,
     OK,
@@ -26,29 +25,14 @@ from projective_servo.servo import (
     fit_configuration,
     minimum_markers,
 )
-from sim_bridge.testing.synthetic import projective_scene
+from sim_bridge.testing.servo_plant import JOINTS, Q_GOAL, Q_START, frame, plant_model
 
 DT = 0.05
-JOINTS = tuple(f'joint{k}' for k in range(1, 7))
-Q_START = np.radians([1.0, 43.0, -81.0, 54.0, 36.0, -23.0])
-Q_GOAL = Q_START + np.radians([10.0, -8.0, 6.0, 15.0, -10.0, 20.0])
 
 
 @pytest.fixture
 def model():
-    P_l, P_r, G, M0, _ = projective_scene(np.random.default_rng(3))
-    return ProjectiveModel(joints=[{'name': n, 'type': 'revolute'} for n in JOINTS], zero_reference=np.zeros(6),
-                           P_left=P_l, P_right=P_r, generators=G, points=M0)
-
-
-def frame(model, q, rng, sigma=0.0, hide=(), stamp=0.0):
-    left, right = model.predict(q)
-    if sigma:
-        left = left + rng.normal(scale=sigma, size=left.shape)
-        right = right + rng.normal(scale=sigma, size=right.shape)
-    for k in hide:
-        left[k] = np.nan
-    return StereoFeatures(stamp, model.marker_ids, left, right)
+    return plant_model()
 
 
 def controller(model, rng, q_goal=Q_GOAL, goal_q=True, **settings):
