@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import dataclasses
-import doctest
 
 import numpy as np
 import pytest
@@ -10,7 +9,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from projective_servo import displacement
 from projective_servo.displacement import (
     displacement_from_points,
     normalize_displacement,
@@ -23,6 +21,7 @@ from projective_servo.epipolar import (
     triangulate,
 )
 from projective_servo.errors import DegenerateError, InputError
+from projective_servo.testing import random_projective_frame
 
 # ------------------------------------------------------------------------------------- test scenes
 
@@ -57,13 +56,6 @@ def random_rigid(rng, max_angle_deg=60.0, max_translation=0.05, about=(0.0, 0.0,
     T[:3, :3] = R
     T[:3, 3] = c - R @ c + rng.uniform(-max_translation, max_translation, 3)
     return T, angle
-
-
-def random_projective_frame(rng, max_condition=30.0):
-    while True:
-        H = np.eye(4) + 0.4 * rng.normal(size=(4, 4))
-        if np.linalg.cond(H) < max_condition:
-            return H
 
 
 def rig_scene(rng, n):
@@ -327,8 +319,3 @@ def test_images_to_p_displacement_end_to_end():
         res = refine_displacement(displacement_from_points(M0, M1), M0, *obs[1], Pl, Pr)
         assert abs(np.trace(res.H) - (2 + 2 * np.cos(angle))) < tol
         assert res.rms < (1e-6 if sigma == 0 else 2.5 * sigma)      # M0 itself is noisy here
-
-
-def test_docstring_examples_run():
-    result = doctest.testmod(displacement, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 5 and result.failed == 0

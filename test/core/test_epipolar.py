@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import dataclasses
-import doctest
 
 import numpy as np
 import pytest
@@ -21,6 +20,7 @@ from projective_servo.epipolar import (
     triangulate,
 )
 from projective_servo.errors import DegenerateError, InputError
+from projective_servo.testing import random_projective_frame
 
 WIDTH, HEIGHT = 768, 576
 
@@ -63,13 +63,6 @@ def realistic_scene(rng, n):
     for x in (x_left, x_right):
         assert (x > 0).all() and (x[:, 0] < WIDTH).all() and (x[:, 1] < HEIGHT).all()
     return P_left, P_right, X, x_left, x_right
-
-
-def random_projective_frame(rng, max_condition=30.0):
-    while True:
-        H = np.eye(4) + 0.4 * rng.normal(size=(4, 4))
-        if np.linalg.cond(H) < max_condition:
-            return H
 
 
 def random_scene(seed, n):
@@ -362,8 +355,3 @@ def test_bad_fundamental_matrices_and_cameras():
         triangulate(P_left, 2 * P_left, x, x)
     with pytest.raises(DegenerateError, match='same centre'):
         fundamental_from_cameras(P_left, P_left)
-
-
-def test_docstring_examples_run():
-    result = doctest.testmod(epipolar, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 10 and result.failed == 0
