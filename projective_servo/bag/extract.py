@@ -10,17 +10,17 @@ the clock); ``log_time`` is when the recorder received it, in ns (wall clock). U
 stamp axis through the joint states, which carry both, and :func:`capture_log_times` maps stamps
 onto the log-time axis (through ``/clock`` when it was recorded).
 
-The two phases of the paper are found from what the nodes published, never from their internals:
+The two phases of the paper are found from what the nodes published, never from their internals
+(the servoing's figures are in :mod:`.servoing`):
 
 * acquisition (section 6, Fig. 3): the calibrator's trial motions on
   ``/joint_trajectory_controller/joint_trajectory`` up to the model it then publishes on
   ``/projective_model``; each stretch in which the joint readings stand still is one view, whose
   features are the mean of the frames stamped inside it (:func:`acquisition_observations`);
-* servoing: the stretch in which velocity commands are published (:func:`servo_phase`).
+* servoing: the stretch in which velocity commands are published (:func:`.servoing.servo_phase`).
 """
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,23 +28,19 @@ import numpy as np
 from .. import topics
 from ..errors import BagError, InputError, ProjectiveServoError
 from ..features import StereoFeatures, unpack_points
-from .reader import BagReader
+from .reader import BagInfo, BagReader
 
 __all__ = [
     'TOPICS',
+    'ClockTrack',
     'CommandTrack',
     'FeatureTrack',
     'JointTrack',
     'RunData',
-    'ServoPhase',
     'acquisition_observations',
-    'WALL_CLOCK_AGREEMENT_S',
-    'ClockTrack',
     'acquisition_window',
-    'capture_log_times',
     'load_run',
     'observations_from_bag',
-    'servo_phase',
     'stationary_segments',
 ]
 
@@ -61,10 +57,6 @@ TOPICS = {
     'calibrator_status': '/calibrator/status',
     'clock': '/clock',
 }
-
-#: header stamps within this many seconds of their receive times are on the recorder's (wall) clock
-WALL_CLOCK_AGREEMENT_S = 10.0
-
 
 def _stamp(header) -> float:
     return header.stamp.sec + header.stamp.nanosec * 1e-9
@@ -159,6 +151,7 @@ class RunData:
     skipped : dict of topic -> why it could not be decoded
     path : the bag directory
     clock : ClockTrack or None         ``/clock`` (the simulator's time), if recorded
+    bag : BagInfo                      the bag's state after the read: damaged chunks, missing messages
     """
 
     features: FeatureTrack | None
@@ -172,6 +165,7 @@ class RunData:
     skipped: dict
     path: object = None
     clock: ClockTrack | None = None
+    bag: BagInfo | None = None
 
     def stamp_of_log_time(self, log_times) -> np.ndarray:
         """Receive times (ns) -> the stamp axis (s), interpolated through the joint states."""
@@ -235,7 +229,8 @@ def load_run(path, topics: dict | None = None) -> RunData:
     """Read the run's topics from a bag (directory or ``.mcap``) into arrays.
 
     Topics that are absent are left empty; topics whose type cannot be decoded are listed in
-    ``skipped`` (the rest is extracted). ``topics`` overrides entries of :data:`TOPICS`.
+    ``skipped`` (the rest is extracted); damaged chunks are skipped and, with what a cut bag lacks,
+    described in ``bag`` (:class:`.reader.BagInfo`). ``topics`` overrides entries of :data:`TOPICS`.
 
     Raises
     ------
@@ -245,13 +240,16 @@ def load_run(path, topics: dict | None = None) -> RunData:
     names = dict(TOPICS, **(topics or {}))
     reader = BagReader(path)
     if reader.info.message_count == 0:
-        raise BagError(f'{reader.info.path} holds no messages')
+        why = '; '.join(reader.info.problems)
+        raise BagError(f'{reader.info.path} holds no ' + (f'readable messages: {why}' if why else 'messages'))
     skipped = reader.skipped_topics()
     # one pass over the bag for every topic of interest (images are never decoded)
     by_topic: dict[str, list] = {names[k]: [] for k in names}
     present = [t for t in by_topic if t in reader.info.topics]
     for m in reader.messages(present):
         by_topic[m.topic].append(m)
+    if reader.info.damage:
+        reader.verify()  # damaged chunks met on the way: count exactly what is lost, on every topic
     feats = _features(by_topic[names['features']])
     models = [(m.log_time, m.msg.data) for m in by_topic[names['model']]]
     joint_names = None
@@ -289,7 +287,8 @@ def load_run(path, topics: dict | None = None) -> RunData:
     clock = ClockTrack(np.array([m.log_time for m in clock_msgs], dtype=np.int64),
                        np.array([m.msg.clock.sec * 1_000_000_000 + m.msg.clock.nanosec for m in clock_msgs],
                                 dtype=np.int64)) if clock_msgs else None
-    return RunData(feats, joints, vel, traj, models, errs, status, goals, skipped, reader.info.path, clock)
+    return RunData(feats, joints, vel, traj, models, errs, status, goals, skipped, reader.info.path, clock,
+                   reader.info)
 
 
 def stationary_segments(joints: JointTrack, position_tol: float = 1e-4, velocity_tol: float = 1e-3,
@@ -430,231 +429,6 @@ class _quiet:
 
     def __exit__(self, *exc):
         return self._ctx.__exit__(*exc)
-
-
-def _first_log_time(values_ns, log_times_ns, query_ns, ref_ns: int) -> np.ndarray:
-    """Receive time (ns after ``ref_ns``) at which a clock first showed each queried value.
-
-    ``values_ns`` / ``log_times_ns``: a clock's readings and when they were received. A queried
-    value between two readings is interpolated linearly; outside the readings: NaN.
-    """
-    order = np.argsort(log_times_ns, kind='stable')
-    values, logs = np.asarray(values_ns, np.int64)[order], np.asarray(log_times_ns, np.int64)[order]
-    uvals, first = np.unique(values, return_index=True)  # a value repeated: its first receipt
-    rel = (logs[first] - ref_ns).astype(float)
-    return np.interp(np.asarray(query_ns, float), uvals.astype(float), rel, left=np.nan, right=np.nan)
-
-
-def capture_log_times(run: RunData, stamps, ref_ns: int = 0) -> tuple[np.ndarray, str]:
-    """When the instants ``stamps`` (header stamps, s) happened, on the recorder's (log-time) clock.
-
-    Header stamps and log times may be on different clocks: the simulator stamps its frames with
-    simulated time (published on ``/clock``), the recorder logs wall-clock receive times. The
-    instant a stamp names is placed on the log-time axis, in this order of preference:
-
-    1. ``'simulated (/clock)'``: ``/clock`` was recorded: the receive time of the first ``/clock``
-       message that showed the stamp's value (the simulator publishes the frame's time on
-       ``/clock`` just before the frame; interpolated between two ``/clock`` messages);
-    2. ``'wall clock'``: the feature frames' stamps are within :data:`WALL_CLOCK_AGREEMENT_S` of
-       their receive times: the stamps are on the recorder's clock already and are used as they are;
-    3. ``'simulated (joint states)'``: the receive time of the first joint state stamped with that
-       value (later than the instant by the joint states' own transport delay, so latencies from
-       it are short by that much);
-    4. ``'unknown'``: NaN.
-
-    Parameters
-    ----------
-    run : RunData
-    stamps : array_like (K,)
-        Header stamps, s.
-    ref_ns : int
-        Returned times are ns after this log time (keeps float precision for epoch times).
-
-    Returns
-    -------
-    times : ndarray (K,) float
-        ns after ``ref_ns``; NaN where the instant cannot be placed.
-    clock : str
-        Which of the four cases above applied.
-    """
-    stamps = np.asarray(stamps, float)
-    query = np.round(stamps * 1e9)
-    if run.clock is not None and len(run.clock):
-        times = _first_log_time(run.clock.values, run.clock.log_times, query, ref_ns)
-        if np.isfinite(times).any():
-            return times, 'simulated (/clock)'
-    if run.features is not None and len(run.features):
-        offset = np.median(run.features.log_times.astype(float) * 1e-9 - run.features.stamps)
-        if abs(offset) < WALL_CLOCK_AGREEMENT_S:
-            sec = np.floor(stamps)
-            return (sec.astype(np.int64) * 1_000_000_000 - ref_ns) + np.round((stamps - sec) * 1e9), 'wall clock'
-    if run.joints is not None and len(run.joints):
-        js_ns = np.round(run.joints.stamps * 1e9).astype(np.int64)
-        return _first_log_time(js_ns, run.joints.log_times, query, ref_ns), 'simulated (joint states)'
-    return np.full(len(stamps), np.nan), 'unknown'
-
-
-@dataclass
-class ServoPhase:
-    """The servoing stretch of a run.
-
-    Attributes
-    ----------
-    start_ns, end_ns : int  receive-time window (first to last velocity command)
-    features : FeatureTrack  frames in the window
-    joints : JointTrack or None  joint states in the window
-    commands : CommandTrack  velocity commands in the window (see :func:`servo_window`)
-    errors : CommandTrack  ``/servo/error`` stacks in the window (may be empty)
-    error_norm : ndarray (E,)  Euclidean norm of each error stack (px)
-    error_times : ndarray (E,)  their stamps (s)
-    initial : StereoFeatures  first frame of the window
-    goal : StereoFeatures or None  the goal (published, or frame minus error), if it can be known
-    goal_source : str
-    latencies_ms : ndarray (C,)  frame received -> command received: for each command, ms since
-        the last feature frame before it was received (the pipeline after the camera: transport
-        of the features, the servo's update, transport of the command)
-    final_state : str  last ``state`` the servo reported, if recorded
-    stamp_latencies_ms : ndarray (C,)  stamp -> command received: for each command, ms from the
-        instant its frame was captured (the header stamp of the last feature frame received
-        before it, placed on the log-time axis by :func:`capture_log_times`) to its receipt: the
-        age of the image data when the robot gets the command (rendering or exposure, tracking,
-        transport, the servo's update); NaN where the instant cannot be placed
-    stamp_clock : str  how the stamps were placed on the log-time axis (see :func:`capture_log_times`)
-
-    A command is attributed to the last frame the *recorder* received before it (the bag does not
-    say which frame the servo used). When the next frame reaches the recorder while the servo is
-    still computing on the previous one, the command is attributed to the newer frame: its
-    frame -> command latency is then near 0 and its stamp -> command latency one frame period
-    short. Both histograms are therefore lower bounds at their low end.
-    """
-
-    start_ns: int
-    end_ns: int
-    features: FeatureTrack
-    joints: JointTrack | None
-    commands: CommandTrack
-    errors: CommandTrack
-    error_norm: np.ndarray
-    error_times: np.ndarray
-    initial: StereoFeatures
-    goal: StereoFeatures | None
-    goal_source: str
-    latencies_ms: np.ndarray
-    final_state: str = ''
-    stamp_latencies_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    stamp_clock: str = 'unknown'
-
-
-def servo_window(run: RunData) -> tuple[int, int]:
-    """(start, end) receive times (ns) of the (last) servoing stretch.
-
-    From ``/servo/status`` when recorded: the last run of ``state == running`` statuses and the
-    update after it (whose status says how it ended). Otherwise the span of the non-zero
-    velocity commands (a servo publishes zeros whenever it is not running, possibly on every frame).
-    """
-    statuses = run.status.get(TOPICS['servo_status'], [])
-    states = [(t, v.get('state', '').lower()) for t, _lvl, _msg, v in statuses]
-    running = [k for k, (_t, st) in enumerate(states) if st == 'running']
-    if running:
-        last = running[-1]
-        first = last
-        while first > 0 and states[first - 1][1] == 'running':
-            first -= 1
-        # a node publishes an update's command, then its status, then its error: the window opens
-        # just after the status before the stretch and closes half-way from the closing status to
-        # the next one
-        margin = 100_000_000
-        start = states[first - 1][0] + 1 if first > 0 else states[first][0] - margin
-        closing = states[min(last + 1, len(states) - 1)][0]
-        if last + 2 < len(states):
-            end = closing + (states[last + 2][0] - closing) // 2
-        else:
-            end = closing + margin
-        return int(start), int(end)
-    vel = run.velocity_commands
-    moving = [t for t, v in zip(vel.log_times, vel.values) if np.any(np.asarray(v) != 0)]
-    if not moving:
-        raise BagError(f'{run.path}: no servo phase: every command on {TOPICS["velocity"]} is zero')
-    return int(min(moving)), int(max(moving))
-
-
-def _used_markers(values: dict) -> list[int] | None:
-    text = values.get('markers_used', '')
-    ids = [int(x) for x in re.findall(r'\d+', text)]
-    return ids or None
-
-
-def servo_phase(run: RunData) -> ServoPhase:
-    """The stretch in which the servo published velocity commands, with what Figs. 2, 4, 5 need.
-
-    Raises
-    ------
-    BagError
-        No velocity commands or no feature frames in the run.
-    """
-    vel = run.velocity_commands
-    if len(vel) == 0:
-        raise BagError(f'{run.path}: no servo phase: no commands on {TOPICS["velocity"]} were recorded')
-    if run.features is None:
-        raise BagError(f'{run.path}: no feature frames on {TOPICS["features"]}')
-    start, end = servo_window(run)
-    fmask = (run.features.log_times >= start) & (run.features.log_times <= end)
-    if not fmask.any():
-        raise BagError(f'{run.path}: no feature frames were recorded while the servo commanded')
-    feats = run.features.window(fmask)
-    joints = None
-    if run.joints is not None:
-        jm = (run.joints.log_times >= start) & (run.joints.log_times <= end)
-        # the last command still moves the arm for a frame: extend to the first reading at rest after it
-        after = np.flatnonzero((run.joints.log_times > end) & (run.joints.log_times <= end + 2_000_000_000))
-        vel_after = run.joints.velocity[after] if run.joints.velocity is not None else None
-        if len(after) and vel_after is not None and np.isfinite(vel_after).all():
-            rest = after[np.abs(vel_after).max(axis=1) < 1e-9]
-            if len(rest):
-                jm[after[0]:rest[0] + 1] = True
-        joints = JointTrack(run.joints.stamps[jm], run.joints.log_times[jm], run.joints.names,
-                            run.joints.position[jm], run.joints.velocity[jm])
-    emask = (run.servo_errors.log_times >= start) & (run.servo_errors.log_times <= end)
-    errors = CommandTrack(run.servo_errors.log_times[emask],
-                          [e for e, k in zip(run.servo_errors.values, emask) if k])
-    norms = np.array([float(np.linalg.norm(e)) if len(e) else np.nan for e in errors.values])
-    statuses = [s for s in run.status.get(TOPICS['servo_status'], []) if start <= s[0] <= end]
-    final_state = statuses[-1][3].get('state', statuses[-1][2]) if statuses else ''
-    # the goal: published on ~/goal_features, else the frame an error was computed on minus it
-    goal, source = None, 'unknown'
-    published = [g for t, g in run.goal_features if t <= end]
-    if published:
-        goal, source = published[-1], 'published on /servo/goal_features'
-    elif len(errors):
-        used = None
-        for s in reversed(statuses):
-            used = _used_markers(s[3])
-            if used:
-                break
-        t_err = errors.log_times[0]
-        before = np.nonzero(run.features.log_times <= t_err)[0]
-        if used and len(before) and len(errors.values[0]) == 4 * len(used):
-            frame = run.features.frame(before[-1]).select(used)
-            e = errors.values[0].reshape(-1, 4)
-            left = frame.left - e[:, 0:2]
-            right = frame.right - e[:, 2:4]
-            goal = StereoFeatures(frame.stamp, np.asarray(used), left, right)
-            source = 'first frame minus the first error'
-    # command latencies: each command answers the last frame received before it; from that frame's
-    # receipt, and from the instant its stamp names (both on the recorder's clock)
-    flog = run.features.log_times
-    cmask = (vel.log_times >= start) & (vel.log_times <= end)
-    in_window = vel.log_times[cmask]
-    idx = np.searchsorted(flog, in_window, side='right') - 1
-    ok = idx >= 0
-    lat = (in_window[ok] - flog[idx[ok]]) * 1e-6
-    ref = int(in_window[0]) if len(in_window) else 0
-    captured, stamp_clock = capture_log_times(run, run.features.stamps[idx[ok]], ref)
-    stamp_lat = ((in_window[ok] - ref).astype(float) - captured) * 1e-6
-    return ServoPhase(start, end, feats, joints,
-                      CommandTrack(in_window, [c for c, k in zip(vel.values, cmask) if k]), errors, norms,
-                      run.stamp_of_log_time(errors.log_times) if len(errors) else np.zeros(0),
-                      feats.frame(0), goal, source, lat, final_state, stamp_lat, stamp_clock)
 
 
 def observations_from_bag(path, model=None, frames_per_pose: int | None = None, **segment_kw):

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import BagError, ProjectiveServoError
+from .checks import nonnegative_int, output_folder
 
 HELP = 'analyse a recorded run (bag) offline: calibration check and servo figures'
 
@@ -53,7 +54,7 @@ def add_arguments(parser) -> None:
                         help='recorded model to compare with (default: RUN/MODEL.yaml, else the last '
                              'model published in the bag)')
     parser.add_argument('--no-calibrate', action='store_true', help='skip re-running the calibration')
-    parser.add_argument('--seed', type=int, default=0, help='seed of the calibration\'s random generator')
+    parser.add_argument('--seed', type=nonnegative_int, default=0, help='seed of the calibration\'s random generator')
 
 
 def build_args(path, out, **kw) -> argparse.Namespace:
@@ -217,123 +218,184 @@ def _prediction_gap(model_a, model_b, obs) -> float:
     return float(np.sqrt(np.mean(d ** 2))) if len(d) else float('nan')
 
 
+def _recorded_model(run, run_dir, model_path, summary):
+    """The model recorded with the run: ``--model``, RUN/MODEL.yaml, else the last one in the bag."""
+    from ..model import ProjectiveModel
+    if model_path is None and run_dir is not None and (run_dir / 'MODEL.yaml').exists():
+        model_path = run_dir / 'MODEL.yaml'
+    if model_path is not None:
+        summary['recorded_model'] = str(model_path)
+        return ProjectiveModel.load(model_path)
+    for _t, text in reversed(run.models):
+        try:
+            model = ProjectiveModel.from_yaml(text)
+        except ProjectiveServoError:
+            continue
+        summary['recorded_model'] = '/projective_model (last published in the bag)'
+        return model
+    return None
+
+
+def _bag_section(run, summary, lines, log) -> str:
+    """Say what state the bag is in and what it lacks; returns a suffix for the failures below."""
+    info = run.bag
+    state = info.state if info is not None else 'finished'
+    summary['bag_state'] = {'state': state, 'problems': list(info.problems) if info else [],
+                            'missing_messages': dict(info.missing) if info else {},
+                            'damaged_chunks': [d.describe() for d in info.damage] if info else []}
+    if state == 'finished':
+        return ''
+    lost = sum(info.missing.values())
+    lines.append(f'\n## Bag state: {state}\n')
+    lines.append(f'Only what could be read was analysed ({info.message_count - lost} messages'
+                 + (f'; {lost} listed by the bag are missing' if lost else '') + '):')
+    lines.extend(f'- {p}' for p in info.problems)
+    for p in info.problems:
+        log(f'analyze: bag {state}: {p}')
+    return f' (the bag is {state}' + (f': {lost} messages are missing' if lost else '') + ', which may be why)'
+
+
+def _acquisition_section(run, recorded, out, summary, lines, log, caveat):
+    from ..bag.extract import acquisition_observations, acquisition_window
+    lines.append('\n## Acquisition\n')
+    try:
+        obs = acquisition_observations(run, model=recorded)
+    except BagError as exc:
+        summary['acquisition'] = {'error': str(exc) + caveat}
+        lines.append(f'The acquisition cannot be rebuilt: {exc}{caveat}')
+        log(f'analyze: acquisition: {exc}{caveat}')
+        return None
+    obs_path = out / 'observations.json'
+    obs_path.write_text(obs.to_json())
+    summary['acquisition'] = {'views': obs.n_views, 'markers': obs.n_markers, 'joints': obs.joint_names}
+    lines.append(f'{obs.n_views} views of {obs.n_markers} markers rebuilt from the bag '
+                 f'(`{obs_path.name}`), joints {", ".join(obs.joint_names)}.')
+    start, _end = acquisition_window(run)
+    if caveat and not any(t >= start for t, _text in run.models):
+        note = 'no model was published after the trial motions in what is left of the bag: the acquisition is cut off'
+        summary['acquisition']['incomplete'] = note
+        lines.append(f'**Incomplete:** {note}.')
+        log(f'analyze: {note}')
+    return obs
+
+
+def _calibration_section(obs, recorded, seed, out, summary, lines, log, caveat):
+    from ..calibration import calibrate
+    from ..errors import CalibrationError
+    t0 = time.monotonic()
+    try:
+        result = calibrate(obs, rng=np.random.default_rng(seed))
+    except CalibrationError as exc:  # the views cannot give a model: say why, analyse the rest
+        summary['calibration'] = {'error': str(exc) + caveat}
+        lines.append(f'\nThe calibration cannot be re-run on these views: {exc}{caveat}')
+        log(f'analyze: calibration failed: {exc}{caveat}')
+        return
+    secs = time.monotonic() - t0
+    per_view = list(result.model.quality.get('per_view_rms_px', []))
+    cal = {'rms_px': result.rms, 'per_view_rms_px': per_view, 'seconds': secs}
+    if recorded is not None:
+        cal['prediction_gap_px'] = _prediction_gap(result.model, recorded, obs)
+    summary['calibration'] = cal
+    fig = _fig_residuals(per_view, out)
+    lines.append(f'\nRe-run calibration: reprojection RMS **{result.rms:.3f} px** ({secs:.1f} s).')
+    if 'prediction_gap_px' in cal:
+        lines.append(f'Agreement with the recorded model: RMS difference of the predictions at the '
+                     f'observed configurations **{cal["prediction_gap_px"]:.3f} px**.')
+    if fig:
+        lines.append(f'\n![calibration residuals]({fig})')
+
+
+def _servo_section(run, out, summary, lines, log, caveat):
+    from ..bag.servoing import servo_phase
+    lines.append('\n## Servoing\n')
+    try:
+        phase = servo_phase(run)
+    except BagError as exc:
+        summary['servo'] = None
+        summary['servo_error'] = str(exc) + caveat
+        lines.append(f'No servo phase: {exc}{caveat}')
+        log(f'analyze: {exc}{caveat}')
+        return
+    duration = (phase.end_ns - phase.start_ns) * 1e-9
+    servo = {'commands': len(phase.commands), 'frames': len(phase.features), 'duration_s': duration,
+             'final_state': phase.final_state, 'goal_source': phase.goal_source,
+             'error_initial_px': float(phase.error_norm[0]) if len(phase.error_norm) else None,
+             'error_final_px': float(phase.error_norm[-1]) if len(phase.error_norm) else None}
+    stamp_lat, frame_lat = _latency_stats(phase.stamp_latencies_ms), _latency_stats(phase.latencies_ms)
+    if stamp_lat is not None:
+        stamp_lat.update(clock=phase.stamp_clock, definition=STAMP_LATENCY_LABEL)
+    if frame_lat is not None:
+        frame_lat['definition'] = FRAME_LATENCY_LABEL
+    servo['latency_stamp_to_command_ms'] = stamp_lat
+    servo['latency_frame_to_command_ms'] = frame_lat
+    if phase.joints is not None and len(phase.joints):
+        servo['q_initial'] = phase.joints.position[0].tolist()
+        servo['q_final'] = phase.joints.position[-1].tolist()
+    summary['servo'] = servo
+    figs = [_fig_features(phase, out), _fig_joints(phase, out), _fig_error(phase, out),
+            _fig_latency(phase, out)]
+    lines.append(f'{servo["commands"]} velocity commands over {duration:.2f} s, {servo["frames"]} feature '
+                 f'frames; final state: {phase.final_state or "not recorded"}.')
+    if servo['error_initial_px'] is not None:
+        lines.append(f'Image error norm {servo["error_initial_px"]:.2f} px -> {servo["error_final_px"]:.3f} px.')
+    if stamp_lat is not None:
+        lines.append(f'Command latency, {STAMP_LATENCY_LABEL} (stamps placed on the recorder\'s clock: '
+                     f'{phase.stamp_clock}): median {stamp_lat["median"]:.1f} ms, p99 {stamp_lat["p99"]:.1f} ms.')
+    if frame_lat is not None:
+        lines.append(f'Command latency, {FRAME_LATENCY_LABEL}: median {frame_lat["median"]:.1f} ms, '
+                     f'p99 {frame_lat["p99"]:.1f} ms.')
+    lines.append(f'Goal positions: {phase.goal_source}.')
+    titles = {'fig2_features.png': 'Fig. 2: feature trajectories', 'fig4_joints.png': 'Fig. 4: joints',
+              'fig5_error.png': 'Fig. 5: image error', 'latency.png': 'command latency histograms'}
+    lines.extend(f'\n![{titles[f]}]({f})' for f in figs if f)
+
+
+def _coverage(summary, calibrate: bool) -> dict:
+    """Per part of the analysis: 'done', 'skipped' or why it could not be done."""
+    acq, cal = summary.get('acquisition') or {}, summary.get('calibration') or {}
+    return {'acquisition': acq.get('error') or acq.get('incomplete') or 'done',
+            'calibration': ('skipped' if not calibrate else cal.get('error') or
+                            ('done' if cal else 'not possible without the acquisition')),
+            'servo': summary.get('servo_error') or 'done'}
+
+
 def analyze(path, out=None, model_path=None, calibrate=True, seed=0, log=print) -> dict:
     """Do the analysis; returns the summary (also written to ``out/summary.json``).
+
+    A damaged or partial bag is analysed as far as it is readable: the report and ``summary.json``
+    (``bag_state``, ``coverage``) say what is missing and what could and could not be done.
 
     Raises
     ------
     BagError
-        Not a bag, an empty bag, a bag with no acquisition phase (when calibrating).
+        Not a bag, an empty bag, a bag with neither an acquisition nor a servo phase.
+    InputError
+        ``out`` cannot be a folder (an existing file, no permission).
     """
-    from ..bag.extract import acquisition_observations, load_run, servo_phase
-    from ..model import ProjectiveModel
+    from ..bag.extract import load_run
 
     t_start = time.monotonic()
     bag, run_dir = resolve_run(Path(path))
-    out = Path(out) if out else (run_dir or Path(bag).parent) / 'report'
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(Path(out) if out else (run_dir or Path(bag).parent) / 'report', '--out')
     run = load_run(bag)
     summary: dict = {'bag': str(run.path), 'skipped_topics': run.skipped}
     lines = ['# Run analysis\n', f'Bag: `{run.path}`  ']
     for topic, why in run.skipped.items():
         lines.append(f'- skipped topic `{topic}`: {why}')
         log(f'analyze: skipped topic {topic}: {why}')
-
-    recorded = None
-    if model_path is None and run_dir is not None and (run_dir / 'MODEL.yaml').exists():
-        model_path = run_dir / 'MODEL.yaml'
-    if model_path is not None:
-        recorded = ProjectiveModel.load(model_path)
-        summary['recorded_model'] = str(model_path)
-    elif run.models:
-        for _t, text in reversed(run.models):
-            try:
-                recorded = ProjectiveModel.from_yaml(text)
-                summary['recorded_model'] = '/projective_model (last published in the bag)'
-                break
-            except ProjectiveServoError:
-                continue
-
-    # -- acquisition -------------------------------------------------------------------------
-    lines.append('\n## Acquisition\n')
-    obs = acquisition_observations(run, model=recorded)
-    obs_path = out / 'observations.json'
-    obs_path.write_text(obs.to_json())
-    summary['acquisition'] = {'views': obs.n_views, 'markers': obs.n_markers, 'joints': obs.joint_names}
-    lines.append(f'{obs.n_views} views of {obs.n_markers} markers rebuilt from the bag '
-                 f'(`{obs_path.name}`), joints {", ".join(obs.joint_names)}.')
-    if calibrate:
-        from .. import calibration
-        from ..errors import CalibrationError
-        run_calibration = getattr(calibration, 'calibrate', None)
-        if run_calibration is None:  # the package does not re-export it (yet): the pipeline's
-            from ..calibration.pipeline import calibrate as run_calibration
-        t0 = time.monotonic()
-        try:
-            result = run_calibration(obs, rng=np.random.default_rng(seed))
-        except CalibrationError as exc:  # the views cannot give a model: say why, analyse the rest
-            result = None
-            summary['calibration'] = {'error': str(exc)}
-            lines.append(f'\nThe calibration cannot be re-run on these views: {exc}')
-            log(f'analyze: calibration failed: {exc}')
-        secs = time.monotonic() - t0
-    if calibrate and result is not None:
-        per_view = list(result.model.quality.get('per_view_rms_px', []))
-        cal = {'rms_px': result.rms, 'per_view_rms_px': per_view, 'seconds': secs}
-        if recorded is not None:
-            cal['prediction_gap_px'] = _prediction_gap(result.model, recorded, obs)
-        summary['calibration'] = cal
-        fig = _fig_residuals(per_view, out)
-        lines.append(f'\nRe-run calibration: reprojection RMS **{result.rms:.3f} px** ({secs:.1f} s).')
-        if 'prediction_gap_px' in cal:
-            lines.append(f'Agreement with the recorded model: RMS difference of the predictions at the '
-                         f'observed configurations **{cal["prediction_gap_px"]:.3f} px**.')
-        if fig:
-            lines.append(f'\n![calibration residuals]({fig})')
-
-    # -- servoing ----------------------------------------------------------------------------
-    lines.append('\n## Servoing\n')
-    try:
-        phase = servo_phase(run)
-    except BagError as exc:
-        summary['servo'] = None
-        lines.append(f'No servo phase: {exc}')
-        log(f'analyze: {exc}')
-    else:
-        duration = (phase.end_ns - phase.start_ns) * 1e-9
-        servo = {'commands': len(phase.commands), 'frames': len(phase.features), 'duration_s': duration,
-                 'final_state': phase.final_state, 'goal_source': phase.goal_source,
-                 'error_initial_px': float(phase.error_norm[0]) if len(phase.error_norm) else None,
-                 'error_final_px': float(phase.error_norm[-1]) if len(phase.error_norm) else None}
-        stamp_lat, frame_lat = _latency_stats(phase.stamp_latencies_ms), _latency_stats(phase.latencies_ms)
-        if stamp_lat is not None:
-            stamp_lat.update(clock=phase.stamp_clock, definition=STAMP_LATENCY_LABEL)
-        if frame_lat is not None:
-            frame_lat['definition'] = FRAME_LATENCY_LABEL
-        servo['latency_stamp_to_command_ms'] = stamp_lat
-        servo['latency_frame_to_command_ms'] = frame_lat
-        if phase.joints is not None and len(phase.joints):
-            servo['q_initial'] = phase.joints.position[0].tolist()
-            servo['q_final'] = phase.joints.position[-1].tolist()
-        summary['servo'] = servo
-        figs = [_fig_features(phase, out), _fig_joints(phase, out), _fig_error(phase, out),
-                _fig_latency(phase, out)]
-        lines.append(f'{servo["commands"]} velocity commands over {duration:.2f} s, {servo["frames"]} feature '
-                     f'frames; final state: {phase.final_state or "not recorded"}.')
-        if servo['error_initial_px'] is not None:
-            lines.append(f'Image error norm {servo["error_initial_px"]:.2f} px -> {servo["error_final_px"]:.3f} px.')
-        if stamp_lat is not None:
-            lines.append(f'Command latency, {STAMP_LATENCY_LABEL} (stamps placed on the recorder\'s clock: '
-                         f'{phase.stamp_clock}): median {stamp_lat["median"]:.1f} ms, p99 {stamp_lat["p99"]:.1f} ms.')
-        if frame_lat is not None:
-            lines.append(f'Command latency, {FRAME_LATENCY_LABEL}: median {frame_lat["median"]:.1f} ms, '
-                         f'p99 {frame_lat["p99"]:.1f} ms.')
-        lines.append(f'Goal positions: {phase.goal_source}.')
-        titles = {'fig2_features.png': 'Fig. 2: feature trajectories', 'fig4_joints.png': 'Fig. 4: joints',
-                  'fig5_error.png': 'Fig. 5: image error', 'latency.png': 'command latency histograms'}
-        for f in figs:
-            if f:
-                lines.append(f'\n![{titles[f]}]({f})')
+    caveat = _bag_section(run, summary, lines, log)
+    recorded = _recorded_model(run, run_dir, model_path, summary)
+    obs = _acquisition_section(run, recorded, out, summary, lines, log, caveat)
+    if calibrate and obs is not None:
+        _calibration_section(obs, recorded, seed, out, summary, lines, log, caveat)
+    _servo_section(run, out, summary, lines, log, caveat)
+    if obs is None and summary['servo'] is None:
+        raise BagError(f'{run.path}: nothing to analyse: acquisition: {summary["acquisition"]["error"]}; '
+                       f'servoing: {summary["servo_error"]}')
+    summary['coverage'] = _coverage(summary, calibrate)
+    if caveat:
+        lines.append('\n## What this analysis covers\n')
+        lines.extend(f'- {part}: {what}' for part, what in summary['coverage'].items())
     summary['figures'] = sorted(p.name for p in out.glob('*.png'))
     summary['report'] = str(out / 'report.md')
     summary['analysis_seconds'] = time.monotonic() - t_start
@@ -343,6 +405,9 @@ def analyze(path, out=None, model_path=None, calibrate=True, seed=0, log=print) 
 
 
 def run(args) -> int:
+    if args.out is not None:
+        output_folder(args.out, '--out')  # before reading the bag
     summary = analyze(args.path, args.out, args.model, calibrate=not args.no_calibrate, seed=args.seed)
     print(f'analyze: {summary["report"]} ({summary["analysis_seconds"]:.1f} s)')
-    return 1 if 'error' in (summary.get('calibration') or {}) else 0
+    partial = summary['bag_state']['state'] != 'finished'
+    return 1 if partial or 'error' in (summary.get('calibration') or {}) else 0

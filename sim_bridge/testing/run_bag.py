@@ -106,7 +106,7 @@ def _image_cdr(data: bytes, t: float, frame: str, width: int, height: int, offse
 
 def write_run_bag(path, rng, sigma=0.3, hold_frames=12, move_frames=15, servo_frames=120,
                   servo_task='translate', model=None, images=None, image_size=(768, 576), clock=True,
-                  wall_stamps=False) -> RecordedRun:
+                  wall_stamps=False, chunk_size=None) -> RecordedRun:
     """Simulate and record one run; see the module docstring. ``model`` skips the calibration.
 
     ``clock``: record ``/clock`` (the simulated time at each frame, received at the frame's
@@ -128,7 +128,7 @@ def write_run_bag(path, rng, sigma=0.3, hold_frames=12, move_frames=15, servo_fr
     names, kinds = list(world.joint_names), list(world.joint_kinds)
     dt = world.frame_period
     q0, _ = world.task('paper')
-    w = BagWriter(path)
+    w = BagWriter(path) if chunk_size is None else BagWriter(path, chunk_size=chunk_size)
     offset_ns = T0 if wall_stamps else 0
     for topic, typ in (('/stereo/features', 'sensor_msgs/msg/PointCloud2'),
                        ('/joint_states', 'sensor_msgs/msg/JointState'),

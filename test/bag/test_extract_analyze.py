@@ -19,12 +19,10 @@ from projective_servo.bag.extract import (
     JointTrack,
     RunData,
     acquisition_observations,
-    capture_log_times,
     load_run,
-    servo_phase,
-    servo_window,
     stationary_segments,
 )
+from projective_servo.bag.servoing import capture_log_times, servo_phase, servo_window
 from projective_servo.cli import main as cli
 from projective_servo.commands.analyze import analyze
 from projective_servo.errors import BagError

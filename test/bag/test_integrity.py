@@ -169,3 +169,46 @@ def test_repair_refuses_a_file_another_process_holds_open(tmp_path):
         assert not (bag / 'held_0.mcap.truncated').exists()
     report = repair_bag(bag)  # closed now: repaired, the stale lock removed
     assert report.messages_recovered > 200 and not (bag / LOCK_NAME).exists()
+
+
+@pytest.fixture(scope='module')
+def small_chunk_run(tmp_path_factory):
+    from run_fixture import write_run_bag
+    return write_run_bag(tmp_path_factory.mktemp('run') / 'bag', np.random.default_rng(11), chunk_size=8000)
+
+
+def test_analyze_says_a_cut_bag_is_partial_and_what_it_could_do(small_chunk_run, tmp_path, capsys):
+    import json
+    import shutil
+    bag = tmp_path / 'cut'
+    shutil.copytree(small_chunk_run.path, bag)
+    mcap = bag / 'bag_0.mcap'
+    os.truncate(mcap, mcap.stat().st_size // 2)
+    assert cli(['analyze', str(bag), '--out', str(tmp_path / 'out')]) == 1  # partial: not a clean analysis
+    summary = json.loads((tmp_path / 'out' / 'summary.json').read_text())
+    state = summary['bag_state']
+    assert state['state'] == 'partial'
+    assert state['missing_messages']['/joint_velocity_controller/commands'] == small_chunk_run.commands
+    assert summary['coverage']['acquisition'] == 'done' and summary['coverage']['calibration'] == 'done'
+    assert 'no servo phase' in summary['coverage']['servo'] and 'the bag is partial' in summary['coverage']['servo']
+    report = (tmp_path / 'out' / 'report.md').read_text()
+    assert '## Bag state: partial' in report and 'messages missing' in report
+    assert '## What this analysis covers' in report
+
+
+def test_analyze_reports_damage_and_analyses_what_is_intact(small_chunk_run, tmp_path):
+    import shutil
+
+    from projective_servo.commands.analyze import analyze
+    bag = tmp_path / 'hurt'
+    shutil.copytree(small_chunk_run.path, bag)
+    _overwrite_middle(bag / 'bag_0.mcap')
+    truth = bag_info(small_chunk_run.path)
+    summary = analyze(bag, tmp_path / 'out', log=lambda *_: None)
+    state = summary['bag_state']
+    assert state['state'] == 'damaged' and state['damaged_chunks']
+    readable = sum(1 for _m in BagReader(bag).raw_messages())
+    assert sum(state['missing_messages'].values()) == truth.message_count - readable  # exact, every topic
+    assert summary['acquisition']['views'] == small_chunk_run.observations.n_views
+    assert summary['calibration']['rms_px'] < 1.0
+    assert summary['servo']['commands'] == small_chunk_run.commands
