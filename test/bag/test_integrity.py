@@ -173,7 +173,7 @@ def test_repair_refuses_a_file_another_process_holds_open(tmp_path):
 
 @pytest.fixture(scope='module')
 def small_chunk_run(tmp_path_factory):
-    from run_fixture import write_run_bag
+    from sim_bridge.testing.run_bag import write_run_bag
     return write_run_bag(tmp_path_factory.mktemp('run') / 'bag', np.random.default_rng(11), chunk_size=8000)
 
 
