@@ -96,7 +96,7 @@ def main():
             '`projective-paper` / `projective-multi` = the model learned from the paper\'s 7 views / 25 '
             'multi-angle views. Medians over seeds; the paper\'s row gives its final errors (3 markers, '
             'its own scene and task, so compare orders of magnitude, not joint by joint; '
-            'see notes/servo-accuracy.md).\n\n'
+            'see doc/servo_accuracy.md).\n\n'
             + '\n'.join(parts) + f'\nTotal wall time {seconds:.0f} s.')
     write_section('reproduce', 'Reproduction study: projective servo vs calibrated IBVS vs Broyden', body,
                   command='python benchmarks/bench_reproduce.py ' + ' '.join(sys.argv[1:]))

@@ -1,4 +1,4 @@
-"""The names of the topics the nodes share: the graph's contract in one place (shared/notes/ros-graph.md).
+"""The names of the topics the nodes share: the graph's contract in one place (README.md, "The nodes").
 
 Plain strings (no ROS import), so that the core's bag extraction and the nodes name the same topics.
 """

@@ -30,11 +30,10 @@ Point arrays are rows (N, 2) in the configured marker order.
 
 Notes
 -----
-Accuracy (benchmarks/bench_tracker.py, 240 stereo pairs rendered by sim_bridge along the six
-tasks of config/scene_puma.yaml, markers of 4-6 px radius): against the analytic projection
-of the sphere centres, binary moments give a median error of 0.06 px, 99th percentile 0.17 px,
-maximum 0.24 px; the chroma-weighted 'soft' centroid the same median but a worse tail (max 0.6 px),
-since TinyRenderer does not anti-alias and a mixed edge pixel is then another marker's pixel.
+Accuracy and speed against the analytic projection of the sphere centres: BENCHMARKS.md, "Feature
+tracker" (benchmarks/bench_tracker.py). Binary moments are the default: the chroma-weighted 'soft'
+centroid has the same median but a worse tail there, since TinyRenderer does not anti-alias and a
+mixed edge pixel is then another marker's pixel.
 The perspective image of a sphere (radius rho, distance Z, angle theta off the optical axis) is
 an ellipse whose centre lies f tan(theta) sin^2(alpha) / (cos^2(theta) - sin^2(alpha)) further out
 than the projection of the sphere's centre, sin(alpha) = rho / Z: 0.02 px for 8 mm at 1.3 m, 20

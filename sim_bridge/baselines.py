@@ -20,12 +20,9 @@ Jacobian differs.
 
   Settings (``sim_bridge.study.StudySettings``): 3 deg exploration, 2 frames averaged at each end,
   alpha = 1, updates only when the predicted image motion exceeds 3 x the noise of a frame
-  difference. Of the variants tried on bent_paper at 0.5 px (4 seeds, 3 and 7 markers: alpha 0.5
-  or 1; threshold 0, 1 or 3; exploration 1.5, 3 or 6 deg) this one converged most often; updating
-  on every frame (threshold 0) lets the noise of near-goal differences wreck the estimate, and no
-  variant converged every time. A Broyden servo's fixed point is where ``J_est^+ e = 0``: with an
-  inexact estimate the noise of the goal leaks into the joints (final errors ~2-3 CR bounds where
-  the exact Jacobian gives ~0.5).
+  difference: the variant that converged most often of those tried (doc/measurements.md, "Broyden
+  baseline"). A Broyden servo's fixed point is where ``J_est^+ e = 0``: with an inexact estimate the
+  noise of the goal leaks into the joints (BENCHMARKS.md, "Reproduction study", gives its errors).
 
 The projective servo itself (the paper's method) uses a :class:`~projective_servo.model.ProjectiveModel`
 learned by :func:`projective_servo.calibration.calibrate` (see :mod:`sim_bridge.study`).

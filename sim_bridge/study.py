@@ -19,7 +19,7 @@ One *case* = (task, pixel noise sigma, number of servo markers, seed). For each 
    ``projective-multi`` (the learned model, eq. 46).
 4. **Evaluation** against the truth: final joint error per joint, compared with the per-frame
    Cramer-Rao bound ``sigma sqrt(((J^T J)^-1)_kk)`` of the true image Jacobian at the goal
-   (/work/shared/notes/servo-accuracy.md, :func:`sim_bridge.evaluation.joint_error_bound`) and with the
+   (doc/servo_accuracy.md, :func:`sim_bridge.evaluation.joint_error_bound`) and with the
    paper's figures; iterations to convergence; the image error decay (the paper's Fig. 5).
 
 Why the ``bent_*`` tasks: the scene's ``paper`` task puts start and goal on opposite branches of the
@@ -28,7 +28,7 @@ the goal *images* with the elbow mirrored, 14 deg away in joint space, and no jo
 can be measured. The ``bent_*`` tasks keep the elbow bent by 50-70 deg (cond(J) < 130 along the
 path) while covering a paper-like motion (``bent_paper``: 0.36 m, 40 deg, 220 px in the image).
 
-What a correct servo can reach (notes/servo-accuracy.md): the goal images carry noise
+What a correct servo can reach (doc/servo_accuracy.md): the goal images carry noise
 ``sigma / sqrt(goal_frames)``, and a discrete proportional law with gain ``g = lambda dt`` per frame
 keeps ``sqrt(g / (2 - g))`` of the current frames' noise, so the final joint error of a servo that
 stops at a random frame has a std of about ``sqrt(1 / goal_frames + g / (2 - g))`` times the
@@ -621,7 +621,7 @@ def findings(rows) -> list[str]:
         if below:
             out.append(f'- The paper\'s final errors at {sigma:g} px lie at least 2x below this scene\'s per-frame '
                        f'CR bound (3 markers, at this goal) for {", ".join(below)}. Several joints that far inside '
-                       f'their bounds in one noisy run is unlikely (notes/servo-accuracy.md); the paper\'s scene '
+                       f'their bounds in one noisy run is unlikely (doc/servo_accuracy.md); the paper\'s scene '
                        f'and task differ from this one, so compare orders of magnitude, not joint by joint.')
     return out
 

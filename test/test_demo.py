@@ -2,7 +2,7 @@
 
 Acquisition (trial motions -> projective model), teach-by-showing, servoing to convergence,
 bag recording and its offline analysis. Final joint errors are judged against the Cramér–Rao
-bound of the same scene and noise (shared/notes/servo-accuracy.md), not fixed degrees.
+bound of the same scene and noise (doc/servo_accuracy.md), not fixed degrees.
 """
 import json
 import os

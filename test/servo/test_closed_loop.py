@@ -1,6 +1,6 @@
 """Closed loop without ROS: the simulator's world (ideal features, sigma = 0.5 px) + ServoController.
 
-Final accuracy is judged against the noise, not in fixed degrees (notes/servo-accuracy.md): the
+Final accuracy is judged against the noise, not in fixed degrees (doc/servo_accuracy.md): the
 Cramer-Rao-style bound of one stereo frame, ``sigma sqrt(((J^T J)^-1)_kk)`` from the true J at the
 goal, is what any servo on these markers can reach per frame; with a goal averaged over 10 frames
 and the gain filtering the current frames' noise, a correct servo lands well inside it.

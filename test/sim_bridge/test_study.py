@@ -47,7 +47,7 @@ def test_projective_servo_reaches_the_goal_within_the_noise_bound(paper_case):
     info = projective.info
     assert info['views'] == 7 and info['calibration_rms_px'] < 0.6
     assert info['model_error_px'] < 2.0
-    # more angles per joint, a better model (calibration-measurements.md); one view lost the markers
+    # more angles per joint, a better model (doc/measurements.md); one view lost the markers
     assert multi.info['views'] == 25 and multi.info['model_error_px'] < 0.5 * info['model_error_px']
 
 

@@ -1,0 +1,40 @@
+"""The repository is complete on its own: what its code and documents cite is in it.
+
+* no path of a particular machine (``/work/``, ``/home/``) and no notes outside the repository
+  (``shared/notes``, ``../shared``) are cited;
+* every ``doc/<name>.md`` cited in the code, the tests, the benchmarks or the documents exists.
+"""
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+SUFFIXES = {'.py', '.md', '.yaml', '.xml', '.cfg', '.ini', '.toml', '.txt'}
+FOREIGN = re.compile(r'/work/|/home/\w|shared/notes|\.\./shared|/tmp/[\w.-]+/notes')
+DOC = re.compile(r'\bdoc/([\w.-]+\.md)\b')
+
+
+def _files() -> list[Path]:
+    listed = subprocess.run(['git', 'ls-files', '--cached', '--others', '--exclude-standard'], cwd=REPO,
+                            capture_output=True, text=True, check=True).stdout.split()
+    return [REPO / f for f in listed if Path(f).suffix in SUFFIXES and (REPO / f).is_file()]
+
+
+def test_the_scan_sees_the_tree():
+    names = {p.relative_to(REPO).as_posix() for p in _files()}
+    assert {'README.md', 'projective_servo/model.py', 'sim_bridge/study.py', 'doc/ERRATA.md'} <= names
+
+
+def test_no_machine_paths_or_outside_notes():
+    me = Path(__file__).resolve()
+    found = [f'{p.relative_to(REPO)}:{n}: {line.strip()}' for p in _files() if p.resolve() != me
+             for n, line in enumerate(p.read_text(errors='replace').splitlines(), 1) if FOREIGN.search(line)]
+    assert not found, 'cites what is not in the repository:\n' + '\n'.join(found[:20])
+
+
+def test_cited_doc_pages_exist():
+    missing = [f'{p.relative_to(REPO)}: doc/{name}' for p in _files()
+               for name in DOC.findall(p.read_text(errors='replace')) if not (REPO / 'doc' / name).is_file()]
+    assert not missing, 'cited but not in doc/:\n' + '\n'.join(missing)
