@@ -11,7 +11,7 @@ is (eqs. 37, 39, 44, ERRATA)
     dM/dq_k = HH_{k-1}(q) G_k HH_{k-1}(q)^-1 M(q) = HH_{k-1}(q) G_k exp(q_k G_k) ... exp(q_n G_n) M0,
 
 evaluated here without any matrix inverse, from prefix and suffix products of the joint
-exponentials. The pixel Jacobian of the perspective map (45) and the stereo stack (46) follow.
+exponentials. The pixel Jacobian of the perspective map (45, :mod:`.projection`) gives the stereo stack (46).
 
 Here ``q`` is always the displacement from the zero reference; :class:`projective_servo.model.ProjectiveModel`
 subtracts the zero reference for callers. Points are rows ``(N, 4)``; all markers ride on the tip.
@@ -22,9 +22,10 @@ import numpy as np
 
 from .errors import InputError
 from .joints import joint_exp
+from .projection import perspective_jacobian, project, stack_views
 
-__all__ = ['element_displacements', 'point_jacobian', 'project', 'projection_jacobian',
-           'image_jacobian', 'stack_views']
+# project and stack_views live in projection; named here too, where the chain's users look for them
+__all__ = ['element_displacements', 'point_jacobian', 'image_jacobian', 'project', 'stack_views']
 
 
 def _check_chain(generators, kinds, q):
@@ -115,37 +116,6 @@ def point_jacobian(generators, kinds, q, M0, generators_sq=None):
     return M0 @ tip.T, (A @ M0.T).transpose(2, 1, 0)
 
 
-def project(P: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """Pixels ``s = C(P M)`` of points ``M`` (N, 4) by the camera ``P`` (3, 4) (eqs. 3, 45).
-
-    Rows that are NaN, or project to infinity (``m_3 = 0``), give NaN pixels.
-    """
-    m = np.asarray(M, dtype=float) @ np.asarray(P, dtype=float).T
-    with np.errstate(divide='ignore', invalid='ignore'):
-        s = m[:, :2] / m[:, 2:3]
-    s[~np.isfinite(s).all(axis=1)] = np.nan
-    return s
-
-
-def projection_jacobian(P: np.ndarray, M: np.ndarray, dM: np.ndarray):
-    """Pixels and pixel derivatives ``J_C(P M) P dM`` for one camera (eqs. 45, 46).
-
-    Parameters
-    ----------
-    P : (3, 4); M : (N, 4); dM : (N, 4, n)
-
-    Returns
-    -------
-    s : (N, 2) pixels, ds : (N, 2, n) their derivatives.
-    """
-    m = M @ P.T                                   # (N, 3)
-    dm = P @ dM                                   # (N, 3, n)
-    inv = 1.0 / m[:, 2]
-    s = m[:, :2] * inv[:, None]
-    ds = (dm[:, :2, :] - s[:, :, None] * dm[:, 2:3, :]) * inv[:, None, None]
-    return s, ds
-
-
 def image_jacobian(P_left, P_right, generators, kinds, q, M0, generators_sq=None) -> np.ndarray:
     """The stereo image Jacobian of eq. (46), rows per point ``(u_left, v_left, u_right, v_right)``.
 
@@ -162,19 +132,12 @@ def image_jacobian(P_left, P_right, generators, kinds, q, M0, generators_sq=None
     Returns
     -------
     ndarray, shape (4N, n)
-        ``d s / d q`` with ``s`` stacked as :func:`stack_views` orders it.
+        ``d s / d q`` with ``s`` stacked as :func:`~projective_servo.projection.stack_views` orders it.
     """
     M, dM = point_jacobian(generators, kinds, q, M0, generators_sq)
     cameras = np.vstack([np.asarray(P_left, float), np.asarray(P_right, float)])   # (6, 4)
     N, n = len(M), dM.shape[2]
     m = (M @ cameras.T).reshape(N, 2, 3)                  # per point, per camera: P M
     dm = (cameras @ dM).reshape(N, 2, 3, n)               # P dM/dq
-    inv = 1.0 / m[:, :, 2]
-    s = m[:, :, :2] * inv[:, :, None]
-    ds = (dm[:, :, :2, :] - s[:, :, :, None] * dm[:, :, 2:3, :]) * inv[:, :, None, None]   # eq. 45
-    return ds.reshape(4 * N, n)
-
-
-def stack_views(left: np.ndarray, right: np.ndarray) -> np.ndarray:
-    """(N, 2) left and right pixels -> (4N,) ordered per point as (u_l, v_l, u_r, v_r)."""
-    return np.hstack([left, right]).reshape(-1)
+    _, J_C = perspective_jacobian(m)                      # eq. 45
+    return (J_C @ dm).reshape(4 * N, n)

@@ -16,8 +16,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from .epipolar import _camera, _pair, reprojection_residuals
 from .errors import DegenerateError, InputError
+from .projection import (
+    check_camera,
+    check_pair,
+    check_points,
+    perspective_jacobian,
+    reprojection_residuals,
+    similarity_conditioner,
+)
 
 __all__ = ['DisplacementResult', 'displacement_from_points', 'normalize_displacement', 'refine_displacement']
 
@@ -97,18 +104,10 @@ def normalize_displacement(H: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------- helpers
 
 def _projective_points(M, name: str) -> np.ndarray:
-    try:
-        M = np.asarray(M, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f'{name} must be a numeric array of shape (N, 4): {exc}') from None
-    if M.ndim != 2 or M.shape[1] != 4:
-        raise InputError(f'{name} must have shape (N, 4), got {M.shape}')
-    if np.isinf(M).any():
-        rows = np.flatnonzero(np.isinf(M).any(axis=1))
-        raise InputError(f'{name} contains infinite values (rows {rows[:10].tolist()}); '
-                         'write points at infinity as finite homogeneous vectors with last coordinate 0')
-    finite = np.isfinite(M).all(axis=1)
-    zero = finite & ~np.any(M, axis=1)
+    """:func:`check_points` for (N, 4) projective points, refusing all-zero rows too (points at
+    infinity are finite homogeneous vectors with last coordinate 0)."""
+    M = check_points(M, name, 4)
+    zero = np.isfinite(M).all(axis=1) & ~np.any(M, axis=1)
     if zero.any():
         raise InputError(f'{name} has all-zero rows {np.flatnonzero(zero)[:10].tolist()}: not projective points')
     return M
@@ -131,11 +130,7 @@ def _conditioner(M: np.ndarray) -> np.ndarray:
         r = np.linalg.norm(X - c, axis=1)
         d = r.mean()
         if d > 1e-12 * max(1.0, np.abs(c).max()) and r.max() <= 1e3 * d:
-            s = np.sqrt(3.0) / d
-            T = np.eye(4)
-            T[:3, :3] *= s
-            T[:3, 3] = -s * c
-            return T
+            return similarity_conditioner(X)
     S = U.T @ U / U.shape[0]
     lam, Q = np.linalg.eigh(S)
     lam = np.maximum(lam, 1e-12 * lam.max())
@@ -268,7 +263,7 @@ def refine_displacement(H, M0, x_left, x_right, P_left, P_right, *, loss: str = 
     >>> P_right = np.hstack([np.eye(3), [[-1.], [0.], [0.]]])
     >>> M0 = np.c_[rng.uniform(-1, 1, (8, 2)), rng.uniform(4, 6, 8), np.ones(8)]
     >>> H = np.eye(4); H[0, 3] = 0.1                               # moved 0.1 along x
-    >>> from projective_servo.epipolar import project
+    >>> from projective_servo.projection import project
     >>> x_left, x_right = project(P_left, M0 @ H.T), project(P_right, M0 @ H.T)
     >>> res = refine_displacement(np.eye(4), M0, x_left, x_right, P_left, P_right)
     >>> bool(np.allclose(res.H, H)), bool(res.rms < 1e-9)
@@ -279,11 +274,11 @@ def refine_displacement(H, M0, x_left, x_right, P_left, P_right, *, loss: str = 
         raise InputError(f'H must be a finite 4x4 matrix, got shape {H.shape}')
     H = normalize_displacement(H)
     M0 = _projective_points(M0, 'M0')
-    x_left, x_right = _pair(x_left, x_right)
+    x_left, x_right = check_pair(x_left, x_right)
     if M0.shape[0] != x_left.shape[0]:
         raise InputError(f'M0 has {M0.shape[0]} rows but the images have {x_left.shape[0]}')
-    P_left = _camera(P_left, 'P_left')
-    P_right = _camera(P_right, 'P_right')
+    P_left = check_camera(P_left, 'P_left')
+    P_right = check_camera(P_right, 'P_right')
     if loss not in _LOSSES:
         raise InputError(f'loss must be one of {_LOSSES}, got {loss!r}')
     if not (np.isfinite(f_scale) and f_scale > 0):
@@ -296,28 +291,39 @@ def refine_displacement(H, M0, x_left, x_right, P_left, P_right, *, loss: str = 
     if 3 * both + 2 * single < 15:
         raise InputError(f'refine_displacement: too few observations to fix the 15 degrees of freedom of H '
                          f'({both} points seen in both images, {single} in one; need 3*both + 2*one >= 15)')
+    H_new = _fit_displacement(H, M0, (P_left, P_right), (x_left[seen_l], x_right[seen_r]), (seen_l, seen_r),
+                              dict(loss=loss, f_scale=f_scale, max_nfev=max_nfev))
+    res = reprojection_residuals(P_left, P_right, M0 @ H_new.T, x_left, x_right)
+    finite = res[np.isfinite(res)]
+    H_new.setflags(write=False)
+    res.setflags(write=False)
+    return DisplacementResult(H=H_new, rms=float(np.sqrt(np.mean(finite ** 2))), n_points=int(np.sum(seen_l | seen_r)),
+                              n_residuals=int(finite.size), residuals=res)
 
-    used = seen_l | seen_r
-    T = _conditioner(M0[used])
+
+def _fit_displacement(H, M0, cameras, observed, seen, solver: dict) -> np.ndarray:
+    """The least-squares fit of :func:`refine_displacement` in the conditioned frame of M0.
+
+    ``observed`` are the pixels of the points ``seen`` (masks, left and right); returns H (4, 4)
+    normalized by eq. (12).
+    """
+    seen_l, seen_r = seen
+    T = _conditioner(M0[seen_l | seen_r])
     Tinv = np.linalg.inv(T)
     Mt = M0 @ T.T
     Mt_l, Mt_r = Mt[seen_l], Mt[seen_r]
-    obs = np.concatenate([x_left[seen_l], x_right[seen_r]])          # (m, 2)
-    Pl = P_left @ Tinv
-    Pr = P_right @ Tinv
+    obs = np.concatenate(observed)                                     # (m, 2)
+    Pl, Pr = (P @ Tinv for P in cameras)
     Pl, Pr = Pl / np.linalg.norm(Pl), Pr / np.linalg.norm(Pr)
     H0 = T @ H @ Tinv
     H0 /= np.linalg.norm(H0)
     basis = np.linalg.svd(H0.reshape(1, 16))[2][1:]                   # (15, 16), orthogonal to vec(H0)
 
     def view(Ht, P, Mv):
-        Y = Mv @ Ht.T                                                  # moved points (k, 4)
-        m = Y @ P.T                                                    # (k, 3)
-        uv = m[:, :2] / m[:, 2:3]
+        uv, J = perspective_jacobian((Mv @ Ht.T) @ P.T)                 # moved points, imaged (k, 3)
         # dm_a / dH_kl = P_ak Mv_l  ->  (k, 3, 16)
         dm = (P[None, :, :, None] * Mv[:, None, None, :]).reshape(Mv.shape[0], 3, 16)
-        duv = (dm[:, :2, :] - uv[:, :, None] * dm[:, 2:3, :]) / m[:, 2:3, None]
-        return uv, duv
+        return uv, J @ dm
 
     def build(p):
         return H0 + (p @ basis).reshape(4, 4)
@@ -338,13 +344,6 @@ def refine_displacement(H, M0, x_left, x_right, P_left, P_right, *, loss: str = 
         start = fun(np.zeros(15))
     if not np.isfinite(start).all():
         raise DegenerateError('refine_displacement: the start H maps a point onto a principal plane of a camera')
-    sol = least_squares(fun, np.zeros(15), jac=jac, method='trf', loss=loss, f_scale=f_scale,
-                        x_scale='jac', xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=max_nfev)
-    H_new = normalize_displacement(Tinv @ build(sol.x) @ T)
-
-    res = reprojection_residuals(P_left, P_right, M0 @ H_new.T, x_left, x_right)
-    finite = res[np.isfinite(res)]
-    H_new.setflags(write=False)
-    res.setflags(write=False)
-    return DisplacementResult(H=H_new, rms=float(np.sqrt(np.mean(finite ** 2))), n_points=int(used.sum()),
-                              n_residuals=int(finite.size), residuals=res)
+    sol = least_squares(fun, np.zeros(15), jac=jac, method='trf', x_scale='jac', xtol=1e-14, ftol=1e-14,
+                        gtol=1e-14, **solver)
+    return normalize_displacement(Tinv @ build(sol.x) @ T)

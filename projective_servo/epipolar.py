@@ -24,14 +24,13 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from .errors import DegenerateError, InputError
+from .projection import check_camera, check_pair, homogeneous, similarity_conditioner, skew
 
 __all__ = [
     'FundamentalResult',
     'canonical_cameras',
     'fundamental_from_cameras',
     'fundamental_matrix',
-    'project',
-    'reprojection_residuals',
     'sampson_distance',
     'triangulate',
 ]
@@ -70,49 +69,6 @@ class FundamentalResult:
 
 # ----------------------------------------------------------------------------------------- helpers
 
-def _points(x, name: str, dim: int = 2) -> np.ndarray:
-    """Validate an ``(N, dim)`` float array: NaN allowed (missing), inf not."""
-    try:
-        x = np.asarray(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f'{name} must be a numeric array of shape (N, {dim}): {exc}') from None
-    if x.ndim != 2 or x.shape[1] != dim:
-        raise InputError(f'{name} must have shape (N, {dim}), got {x.shape}')
-    if np.isinf(x).any():
-        rows = np.flatnonzero(np.isinf(x).any(axis=1))
-        raise InputError(f'{name} contains infinite values (rows {rows[:10].tolist()})')
-    return x
-
-
-def _pair(x_left, x_right, dim: int = 2):
-    x_left = _points(x_left, 'x_left', dim)
-    x_right = _points(x_right, 'x_right', dim)
-    if x_left.shape != x_right.shape:
-        raise InputError(f'x_left and x_right must have the same shape, got {x_left.shape} and {x_right.shape}')
-    return x_left, x_right
-
-
-def _camera(P, name: str) -> np.ndarray:
-    try:
-        P = np.asarray(P, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f'{name} must be a numeric 3x4 matrix: {exc}') from None
-    if P.shape != (3, 4) or not np.isfinite(P).all():
-        raise InputError(f'{name} must be a finite 3x4 matrix, got shape {P.shape}')
-    s = np.linalg.svd(P, compute_uv=False)
-    if s[0] == 0 or s[2] < 1e-12 * s[0]:
-        raise DegenerateError(f'{name} has rank < 3: it is not a camera matrix')
-    return P
-
-
-def _homogeneous(x: np.ndarray) -> np.ndarray:
-    return np.concatenate([x, np.ones((x.shape[0], 1))], axis=1)
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 def _sign_fix(A: np.ndarray) -> np.ndarray:
     """Scale by the sign that makes the largest-magnitude entry positive."""
     flat = A.ravel()
@@ -126,13 +82,13 @@ def _normalize_F(F: np.ndarray) -> np.ndarray:
 def _hartley(x: np.ndarray, *, strict: bool = True) -> np.ndarray:
     """3x3 similarity moving the centroid of ``x`` (N, 2) to 0 and the mean distance to sqrt(2) (H&Z 4.4.4)."""
     c = x.mean(axis=0)
-    d = np.linalg.norm(x - c, axis=1).mean()
-    if not d > 1e-12 * max(1.0, np.abs(c).max()):
+    if not np.linalg.norm(x - c, axis=1).mean() > 1e-12 * max(1.0, np.abs(c).max()):
         if strict:
             raise DegenerateError('all points coincide in one image: the epipolar geometry is undetermined')
-        d = np.sqrt(2.0)
-    s = np.sqrt(2.0) / d
-    return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+        T = np.eye(3)
+        T[:2, 2] = -c
+        return T
+    return similarity_conditioner(x)
 
 
 def _design(xl_h: np.ndarray, xr_h: np.ndarray) -> np.ndarray:
@@ -209,8 +165,8 @@ def sampson_distance(F, x_left, x_right) -> np.ndarray:
     F = np.asarray(F, dtype=float)
     if F.shape != (3, 3) or not np.isfinite(F).all():
         raise InputError(f'F must be a finite 3x3 matrix, got shape {F.shape}')
-    x_left, x_right = _pair(x_left, x_right)
-    return np.abs(_sampson_signed(F, _homogeneous(x_left), _homogeneous(x_right)))
+    x_left, x_right = check_pair(x_left, x_right)
+    return np.abs(_sampson_signed(F, homogeneous(x_left), homogeneous(x_right)))
 
 
 def fundamental_matrix(x_left, x_right, *, ransac_threshold: float = 1.0, max_iterations: int = 2000,
@@ -267,7 +223,7 @@ def fundamental_matrix(x_left, x_right, *, ransac_threshold: float = 1.0, max_it
     >>> res.n_inliers, bool(res.rms_sampson < 1e-6)
     (30, True)
     """
-    x_left, x_right = _pair(x_left, x_right)
+    x_left, x_right = check_pair(x_left, x_right)
     if not (np.isfinite(ransac_threshold) and ransac_threshold > 0):
         raise InputError(f'ransac_threshold must be a positive number of pixels, got {ransac_threshold}')
     if int(max_iterations) < 1:
@@ -281,50 +237,17 @@ def fundamental_matrix(x_left, x_right, *, ransac_threshold: float = 1.0, max_it
     if n < 8:
         raise InputError(f'fundamental_matrix needs at least 8 finite correspondences, got {n} '
                          f'(of {n_total} rows; rows with NaN are dropped)')
-    xl = _homogeneous(x_left[index])
-    xr = _homogeneous(x_right[index])
+    xl = homogeneous(x_left[index])
+    xr = homogeneous(x_right[index])
     Tl, Tr = _hartley(xl[:, :2]), _hartley(xr[:, :2])
     xl_n, xr_n = xl @ Tl.T, xr @ Tr.T
     # A configuration that is degenerate as a whole stays so for every subset.
     _eight_point(xl_n, xr_n, 'fundamental_matrix')
 
     t2 = float(ransac_threshold) ** 2
-
-    def to_pixels(Fn):
-        return Tr.T @ Fn @ Tl
-
-    # --- RANSAC (MSAC score), batched minimal samples.
-    best_score, best_F = np.inf, np.eye(3)                         # replaced by the first batch
-    done, needed = 0, int(max_iterations)
-    while done < min(needed, int(max_iterations)):
-        b = min(_RANSAC_BATCH, int(max_iterations) - done)
-        samples = np.argsort(rng.random((b, n)), axis=1)[:, :8]
-        Fs = to_pixels(_eight_point_batch(xl_n[samples], xr_n[samples]))
-        d2 = _sampson_signed(Fs, xl, xr) ** 2                         # (b, n)
-        scores = np.minimum(d2, t2).sum(axis=1)
-        k = int(np.argmin(scores))
-        if scores[k] < best_score:
-            best_score, best_F = scores[k], Fs[k]
-            w = np.mean(d2[k] <= t2)
-            if w >= 1.0:
-                needed = 0
-            elif w > 0.0:
-                needed = int(np.ceil(np.log(1 - _RANSAC_CONFIDENCE) / np.log1p(-w ** 8)))
-        done += b
-
-    def inliers_of(F):
-        return _sampson_signed(F, xl, xr) ** 2 <= t2
-
-    inl = inliers_of(best_F)
-    F = best_F
-    for _ in range(5):                                             # LO step: re-fit on the inliers
-        if inl.sum() < 8:
-            break
-        F = to_pixels(_eight_point(xl_n[inl], xr_n[inl], 'fundamental_matrix (inliers)'))
-        new = inliers_of(F)
-        if np.array_equal(new, inl):
-            break
-        inl = new
+    data = _Normalized(xl, xr, xl_n, xr_n, Tl, Tr)
+    F = _ransac(data, t2, int(max_iterations), rng)
+    F, inl = _refit_on_inliers(data, F, t2)
     if inl.sum() < 8:
         raise DegenerateError(f'fundamental_matrix: only {int(inl.sum())} of {n} correspondences agree with '
                               f'any epipolar geometry within {ransac_threshold} px (need 8)')
@@ -332,7 +255,7 @@ def fundamental_matrix(x_left, x_right, *, ransac_threshold: float = 1.0, max_it
     if refine:
         for _ in range(3):
             F = _refine_sampson(F, xl[inl], xr[inl], Tl, Tr)
-            new = inliers_of(F)
+            new = _sampson_signed(F, xl, xr) ** 2 <= t2
             if np.array_equal(new, inl) or new.sum() < 8:
                 break
             inl = new
@@ -345,6 +268,59 @@ def fundamental_matrix(x_left, x_right, *, ransac_threshold: float = 1.0, max_it
     mask.setflags(write=False)
     return FundamentalResult(F=F, inliers=mask, rms_sampson=float(np.sqrt(np.mean(d ** 2))),
                              n_inliers=int(mask.sum()))
+
+
+@dataclass(frozen=True)
+class _Normalized:
+    """The finite correspondences, homogeneous in pixels and Hartley-normalized, with the two normalizations."""
+
+    xl: np.ndarray
+    xr: np.ndarray
+    xl_n: np.ndarray
+    xr_n: np.ndarray
+    Tl: np.ndarray
+    Tr: np.ndarray
+
+    def to_pixels(self, Fn: np.ndarray) -> np.ndarray:
+        return self.Tr.T @ Fn @ self.Tl
+
+
+def _ransac(data: _Normalized, t2: float, max_iterations: int, rng: np.random.Generator) -> np.ndarray:
+    """RANSAC with MSAC scores over batches of minimal 8-point samples (H&Z Alg. 11.4), adaptive
+    number of samples for 99.9 % confidence, at most ``max_iterations``: the best F (pixels)."""
+    n = data.xl.shape[0]
+    best_score, best_F = np.inf, np.eye(3)                         # replaced by the first batch
+    done, needed = 0, max_iterations
+    while done < min(needed, max_iterations):
+        b = min(_RANSAC_BATCH, max_iterations - done)
+        samples = np.argsort(rng.random((b, n)), axis=1)[:, :8]
+        Fs = data.to_pixels(_eight_point_batch(data.xl_n[samples], data.xr_n[samples]))
+        d2 = _sampson_signed(Fs, data.xl, data.xr) ** 2               # (b, n)
+        scores = np.minimum(d2, t2).sum(axis=1)
+        k = int(np.argmin(scores))
+        if scores[k] < best_score:
+            best_score, best_F = scores[k], Fs[k]
+            w = np.mean(d2[k] <= t2)
+            if w >= 1.0:
+                needed = 0
+            elif w > 0.0:
+                needed = int(np.ceil(np.log(1 - _RANSAC_CONFIDENCE) / np.log1p(-w ** 8)))
+        done += b
+    return best_F
+
+
+def _refit_on_inliers(data: _Normalized, F: np.ndarray, t2: float):
+    """The LO step: the 8-point F of the inliers, re-iterated until the inlier set is stable."""
+    inl = _sampson_signed(F, data.xl, data.xr) ** 2 <= t2
+    for _ in range(5):
+        if inl.sum() < 8:
+            break
+        F = data.to_pixels(_eight_point(data.xl_n[inl], data.xr_n[inl], 'fundamental_matrix (inliers)'))
+        new = _sampson_signed(F, data.xl, data.xr) ** 2 <= t2
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    return F, inl
 
 
 def _refine_sampson(F_pix: np.ndarray, xl: np.ndarray, xr: np.ndarray, Tl: np.ndarray, Tr: np.ndarray):
@@ -428,7 +404,7 @@ def canonical_cameras(F):
                          'enforce rank 2 first (fundamental_matrix does)')
     e = _sign_fix(U[:, 2])
     P_left = np.hstack([np.eye(3), np.zeros((3, 1))])
-    P_right = np.hstack([_skew(e) @ F, e[:, None]])
+    P_right = np.hstack([skew(e) @ F, e[:, None]])
     return P_left, P_right
 
 
@@ -458,13 +434,13 @@ def fundamental_from_cameras(P_left, P_right) -> np.ndarray:
            [ 0.      ,  0.      ,  0.707107],
            [ 0.      , -0.707107,  0.      ]])
     """
-    P_left = _camera(P_left, 'P_left')
-    P_right = _camera(P_right, 'P_right')
+    P_left = check_camera(P_left, 'P_left')
+    P_right = check_camera(P_right, 'P_right')
     C = np.linalg.svd(P_left)[2][-1]                       # centre of the left camera: P_left C = 0
     e = P_right @ C
     if np.linalg.norm(e) < 1e-12 * np.linalg.norm(P_right) * np.linalg.norm(C):
         raise DegenerateError('the two cameras have the same centre: there is no epipolar geometry')
-    return _normalize_F(_skew(e) @ P_right @ np.linalg.pinv(P_left))
+    return _normalize_F(skew(e) @ P_right @ np.linalg.pinv(P_left))
 
 
 def _optimal_correction(F: np.ndarray, xl: np.ndarray, xr: np.ndarray, iterations: int = 8):
@@ -478,7 +454,7 @@ def _optimal_correction(F: np.ndarray, xl: np.ndarray, xr: np.ndarray, iteration
     X = np.concatenate([xl, xr], axis=1)                  # (N, 4)
     Xh = X.copy()
     for _ in range(iterations):
-        hl, hr = _homogeneous(Xh[:, :2]), _homogeneous(Xh[:, 2:])
+        hl, hr = homogeneous(Xh[:, :2]), homogeneous(Xh[:, 2:])
         Fx = hl @ F.T
         Ftx = hr @ F
         eps = np.sum(hr * Fx, axis=1)
@@ -538,9 +514,9 @@ def triangulate(P_left, P_right, x_left, x_right, *, optimal: bool = True) -> np
     >>> M / M[:, 3:]                                              # the point (1, 0.5, 2)
     array([[1. , 0.5, 2. , 1. ]])
     """
-    P_left = _camera(P_left, 'P_left')
-    P_right = _camera(P_right, 'P_right')
-    x_left, x_right = _pair(x_left, x_right)
+    P_left = check_camera(P_left, 'P_left')
+    P_right = check_camera(P_right, 'P_right')
+    x_left, x_right = check_pair(x_left, x_right)
     n = x_left.shape[0]
     out = np.full((n, 4), np.nan)
     ok = np.isfinite(x_left).all(axis=1) & np.isfinite(x_right).all(axis=1)
@@ -551,7 +527,7 @@ def triangulate(P_left, P_right, x_left, x_right, *, optimal: bool = True) -> np
         xl, xr = _optimal_correction(fundamental_from_cameras(P_left, P_right), xl, xr)
     Tl, Tr = _hartley(xl, strict=False), _hartley(xr, strict=False)
     Pl, Pr = Tl @ P_left, Tr @ P_right
-    hl, hr = _homogeneous(xl) @ Tl.T, _homogeneous(xr) @ Tr.T
+    hl, hr = homogeneous(xl) @ Tl.T, homogeneous(xr) @ Tr.T
     A = np.stack([hl[:, 0:1] * Pl[2] - Pl[0], hl[:, 1:2] * Pl[2] - Pl[1],
                   hr[:, 0:1] * Pr[2] - Pr[0], hr[:, 1:2] * Pr[2] - Pr[1]], axis=1)     # (n, 4, 4)
     A /= np.linalg.norm(A, axis=2, keepdims=True)
@@ -561,66 +537,4 @@ def triangulate(P_left, P_right, x_left, x_right, *, optimal: bool = True) -> np
     big = M[np.arange(M.shape[0]), np.argmax(np.abs(M), axis=1)]
     sign = np.where(depth != 0, np.sign(depth), np.sign(big))
     out[ok] = M * sign[:, None]
-    return out
-
-
-def project(P, M) -> np.ndarray:
-    """Pixels of projective points: m ~ P M (eq. 3), dehomogenized.
-
-    Parameters
-    ----------
-    P : array_like, shape (3, 4)
-    M : array_like, shape (N, 4)
-        NaN rows give NaN rows.
-
-    Returns
-    -------
-    ndarray, shape (N, 2)
-        (u, v); a point on the camera's principal plane gives inf.
-
-    Examples
-    --------
-    >>> project(np.hstack([np.eye(3), np.zeros((3, 1))]), [[1., 0.5, 2., 1.]])
-    array([[0.5 , 0.25]])
-    """
-    P = np.asarray(P, dtype=float)
-    if P.shape != (3, 4):
-        raise InputError(f'P must have shape (3, 4), got {P.shape}')
-    M = _points(M, 'M', 4)
-    m = M @ P.T
-    with np.errstate(divide='ignore', invalid='ignore'):
-        return m[:, :2] / m[:, 2:3]
-
-
-def reprojection_residuals(P_left, P_right, M, x_left, x_right) -> np.ndarray:
-    """Predicted minus observed pixels of projective points in both images (eq. 3).
-
-    Parameters
-    ----------
-    P_left, P_right : array_like, shape (3, 4)
-    M : array_like, shape (N, 4)
-        Projective points (NaN row = unknown point).
-    x_left, x_right : array_like, shape (N, 2)
-        Observed pixels (NaN row = not seen).
-
-    Returns
-    -------
-    ndarray, shape (N, 4)
-        Rows (u_l, v_l, u_r, v_r) of ``project(P, M) - x``, the order of the image Jacobian rows
-        (eq. 46); NaN where the point or the observation is missing.
-
-    Examples
-    --------
-    >>> P_left = np.hstack([np.eye(3), np.zeros((3, 1))])
-    >>> P_right = np.hstack([np.eye(3), [[-1.], [0.], [0.]]])
-    >>> reprojection_residuals(P_left, P_right, [[1., 0.5, 2., 1.]], [[0.5, 0.25]], [[0.1, 0.25]])
-    array([[ 0. ,  0. , -0.1,  0. ]])
-    """
-    M = _points(M, 'M', 4)
-    x_left, x_right = _pair(x_left, x_right)
-    if M.shape[0] != x_left.shape[0]:
-        raise InputError(f'M has {M.shape[0]} rows but the images have {x_left.shape[0]}')
-    out = np.concatenate([project(P_left, M) - x_left, project(P_right, M) - x_right], axis=1)
-    out[~np.isfinite(x_left).all(axis=1), :2] = np.nan           # a partly NaN row is a missing point
-    out[~np.isfinite(x_right).all(axis=1), 2:] = np.nan
     return out

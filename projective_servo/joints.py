@@ -112,16 +112,28 @@ def joint_exp(generators, q, kinds, generators_sq=None) -> np.ndarray:
     return np.eye(4) + s[:, None, None] * G + c[:, None, None] * G2
 
 
-def prot_exp(G: np.ndarray, theta) -> np.ndarray:
+def prot_exp(G: np.ndarray, theta, *, check: bool = True) -> np.ndarray:
     """Rodrigues form of a p-rotation, ``I + sin(theta) G + (1 - cos(theta)) G^2`` (eq. 26).
 
     ``theta`` may be a scalar (returns (4, 4)) or an array (returns ``theta.shape + (4, 4)``).
+    With ``check=False`` (the fast path, no validation) ``G`` may be any square matrix with
+    ``G^3 = -G``: ``prot_exp(skew(w), theta, check=False)`` is the rotation by theta about a unit
+    axis w of a metric frame (the Rodrigues formula; eq. 14).
+
+    Examples
+    --------
+    >>> from projective_servo.projection import skew
+    >>> prot_exp(skew([0.0, 0.0, 1.0]), np.pi / 2, check=False).round(12) + 0.0
+    array([[ 0., -1.,  0.],
+           [ 1.,  0.,  0.],
+           [ 0.,  0.,  1.]])
     """
-    G = _check_matrix('G', G)
+    if check:
+        G = _check_matrix('G', G)
     theta = np.asarray(theta, dtype=float)
     s = np.sin(theta)[..., None, None]
     c = (1.0 - np.cos(theta))[..., None, None]
-    return np.eye(4) + s * G + c * (G @ G)
+    return np.eye(G.shape[-1]) + s * G + c * (G @ G)
 
 
 def prot_log(H: np.ndarray) -> tuple[np.ndarray, float]:
@@ -146,9 +158,10 @@ def prot_log(H: np.ndarray) -> tuple[np.ndarray, float]:
     return G, theta
 
 
-def ptrans_exp(G: np.ndarray, tau) -> np.ndarray:
-    """p-translation ``I + tau G`` (section 5.2; exact because G^2 = 0)."""
-    G = _check_matrix('G', G)
+def ptrans_exp(G: np.ndarray, tau, *, check: bool = True) -> np.ndarray:
+    """p-translation ``I + tau G`` (section 5.2; exact because G^2 = 0); ``check=False`` skips the checks."""
+    if check:
+        G = _check_matrix('G', G)
     tau = np.asarray(tau, dtype=float)
     return np.eye(4) + tau[..., None, None] * G
 

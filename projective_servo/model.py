@@ -32,10 +32,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .chain import element_displacements, image_jacobian, project
+from .chain import element_displacements, image_jacobian
 from .errors import InputError, ModelFileError
 from .files import load_text, write_atomic
 from .joints import JOINT_TYPES, check_generator
+from .projection import project
 
 __all__ = ['FORMAT', 'JointSpec', 'ProjectiveModel']
 

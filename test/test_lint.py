@@ -7,8 +7,8 @@ REPO = Path(__file__).resolve().parent.parent
 
 CORE = ['projective_servo/' + name for name in (
     'chain.py', 'control.py', 'displacement.py', 'epipolar.py', 'errors.py', 'features.py', 'files.py',
-    'goal.py', 'joints.py', 'model.py', 'observations.py', 'servo.py', 'servo_config.py', 'tracking.py',
-    'launching.py', 'resources.py', 'testing.py', 'calibration', 'bag')]
+    'goal.py', 'joints.py', 'model.py', 'observations.py', 'projection.py', 'servo.py', 'servo_config.py',
+    'tracking.py', 'launching.py', 'resources.py', 'testing.py', 'calibration', 'bag')]
 
 
 def test_ruff_is_clean():

@@ -44,12 +44,13 @@ import numpy as np
 from scipy.linalg import logm
 from scipy.optimize import least_squares
 
-from ..displacement import normalize_displacement
-from ..epipolar import fundamental_matrix
+from ..displacement import displacement_from_points
+from ..epipolar import canonical_cameras, fundamental_matrix, sampson_distance, triangulate
 from ..errors import CalibrationError, DegenerateError, InputError
-from ..joints import J_ROTATION, J_TRANSLATION, REVOLUTE
+from ..joints import J_ROTATION, J_TRANSLATION, REVOLUTE, prot_exp
 from ..model import JointSpec, ProjectiveModel
 from ..observations import Observations
+from ..projection import project, skew
 from . import linear
 from .bundle import RigState, bundle_adjust, predict, residuals, twist_generators
 from .upgrade import UpgradeResult, candidate_upgrades, twist_from_generator
@@ -127,11 +128,6 @@ def check_observations(obs: Observations, tol_rad=1e-3, tol_m=1e-4):
 
 # -- stage 2: per-joint generators --------------------------------------------------------------
 
-def _project(P, M):
-    m = M @ P.T
-    return m[..., :2] / m[..., 2:]
-
-
 def _jordan_frames(G, kind):
     """Well-conditioned starts H_J with ``H_J G H_J^-1 ~ Ĵ`` (eqs. 20, 22, 29); may be empty.
 
@@ -198,7 +194,7 @@ def _fit_joint(H0, kind, dq, M0, P_left, P_right, left, right, max_nfev):
             _, _, _, _, M = parts(x)
         except np.linalg.LinAlgError:
             return np.full(2 * mask.sum(), 1e6)
-        pred = np.stack([_project(P, M) for P in Ps], axis=2)
+        pred = np.stack([project(P, M, check=False) for P in Ps], axis=2)
         r = (pred - obs)[mask].ravel()
         return np.where(np.isfinite(r), r, 1e6)
 
@@ -232,7 +228,7 @@ def _fit_joint(H0, kind, dq, M0, P_left, P_right, left, right, max_nfev):
     res = least_squares(fun, x0, jac=jac, method='lm', max_nfev=max_nfev, x_scale='jac')
     r = fun(res.x).reshape(-1, 2)
     movedv = np.repeat(np.abs(dq) > 0, N * 2).reshape(V, N, 2) & mask
-    rmov = (np.stack([_project(P, parts(res.x)[4]) for P in Ps], axis=2) - obs)[movedv]
+    rmov = (np.stack([project(P, parts(res.x)[4], check=False) for P in Ps], axis=2) - obs)[movedv]
     rms = float(np.sqrt(np.mean(rmov ** 2))) if len(rmov) else float(np.sqrt(np.mean(r ** 2)))
     H = res.x[:16].reshape(4, 4)
     try:
@@ -245,8 +241,7 @@ def _fit_joint(H0, kind, dq, M0, P_left, P_right, left, right, max_nfev):
 
 
 def _view_generator(M0, Mv, dqv, kind):
-    H = linear.dlt_homography_3d(linear.dehomogenize(M0), linear.dehomogenize(Mv))
-    Hn = normalize_displacement(H)
+    Hn = displacement_from_points(M0, Mv)
     if kind == REVOLUTE:
         with warnings.catch_warnings():        # a noisy H: its log is only a start anyway
             warnings.simplefilter('ignore', RuntimeWarning)
@@ -263,11 +258,6 @@ def _fibonacci_sphere(count):
     phi = np.arccos(1 - 2 * i / count)
     theta = np.pi * (1 + 5 ** 0.5) * i
     return np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=1)
-
-
-def _rot(w, t):
-    K = linear.skew(w)
-    return np.eye(3) + np.sin(t) * K + (1 - np.cos(t)) * K @ K
 
 
 def _search_twist(state, k, dq_k, X0, Xv, known0, knownv, left, right, directions=80, keep=3):
@@ -292,7 +282,7 @@ def _search_twist(state, k, dq_k, X0, Xv, known0, knownv, left, right, direction
                 sel = both[v]
                 if not sel.any():
                     continue
-                R = _rot(w, dq_k[v])
+                R = prot_exp(skew(w), dq_k[v], check=False)
                 rows.append(np.repeat((np.eye(3) - R)[None], sel.sum(), axis=0).reshape(-1, 3))
                 rhs.append((Xv[v, sel] - X0[sel] @ R.T).ravel())
             A = np.vstack(rows + [10 * w[None]])
@@ -323,7 +313,7 @@ def _invert_chain(state, dq, Xm):
     for k in range(state.n_joints):
         if state.kinds[k] == REVOLUTE:
             w = state.axes[k] / np.linalg.norm(state.axes[k])
-            R = _rot(w, dq[k])
+            R = prot_exp(skew(w), dq[k], check=False)
             p = state.axis_points[k]
             X = (X - p) @ R + p                    # R^T (X - p) + p, rows
         else:
@@ -437,7 +427,7 @@ def _calibrate(observations, *, accept_sigma, directions, robust, max_nfev, scor
                                f'{exc}') from None
     F = fit.F
     # outliers: beyond outlier_px and beyond 5 robust sigmas (never the noise's own tails)
-    dist = np.abs(linear.sampson_distances(F, xl, xr))
+    dist = sampson_distance(F, xl, xr)
     cut = max(outlier_px, 5.0 * 1.4826 * float(np.median(dist)))
     outliers = dist > cut
     if outliers.any():
@@ -452,11 +442,11 @@ def _calibrate(observations, *, accept_sigma, directions, robust, max_nfev, scor
             f'geometry dropped')
         vis = obs.visible
         xl, xr = obs.left[vis], obs.right[vis]
-    d = linear.sampson_distances(F, xl, xr)
+    d = sampson_distance(F, xl, xr)
     sigma = float(np.sqrt(np.mean(d ** 2) * len(d) / max(len(d) - 7, 1)))
-    P_l, P_r = linear.canonical_cameras(F)
+    P_l, P_r = canonical_cameras(F)
     M_all = np.full((V, N, 4), np.nan)
-    M_all[vis] = linear.triangulate_linear(P_l, P_r, xl, xr)
+    M_all[vis] = triangulate(P_l, P_r, xl, xr, optimal=False)
     T = linear.conditioning_frame(M_all[vis])
     Tinv = np.linalg.inv(T)
     P_l, P_r = P_l @ Tinv, P_r @ Tinv
@@ -466,10 +456,10 @@ def _calibrate(observations, *, accept_sigma, directions, robust, max_nfev, scor
     zr = np.nanmean(obs.right[zero_views], axis=0) if len(zero_views) > 1 else obs.right[zero_views[0]]
     known0 = np.isfinite(zl).all(axis=1) & np.isfinite(zr).all(axis=1)
     M0 = np.full((N, 4), np.nan)
-    M0[known0] = linear.triangulate_linear(P_l, P_r, zl[known0], zr[known0])
+    M0[known0] = triangulate(P_l, P_r, zl[known0], zr[known0], optimal=False)
     M0[known0] /= M0[known0, 3:]
     M_all[vis] /= M_all[vis][:, 3:]
-    rep = np.concatenate([(_project(P_l, M_all[vis]) - xl).ravel(), (_project(P_r, M_all[vis]) - xr).ravel()])
+    rep = np.concatenate([(project(P_l, M_all[vis]) - xl).ravel(), (project(P_r, M_all[vis]) - xr).ravel()])
     stages.append({'name': 'epipolar', 'rms_px': float(np.sqrt(np.mean(rep ** 2))), 'outliers': int(outliers.sum()),
                    'sampson_rms_px': float(np.sqrt(np.mean(d ** 2))), 'noise_estimate_px': sigma,
                    'correspondences': len(xl), 'seconds': time.perf_counter() - t0})
@@ -493,7 +483,7 @@ def _calibrate(observations, *, accept_sigma, directions, robust, max_nfev, scor
                 continue
             try:
                 starts.append(_view_generator(M0[common], M_all[v, common], dq[v, k], kinds[k]))
-            except (DegenerateError, CalibrationError, np.linalg.LinAlgError, ValueError) as exc:
+            except (DegenerateError, InputError, CalibrationError, np.linalg.LinAlgError, ValueError) as exc:
                 say(f"{names[k]}: view {v} gives no generator ({exc})")
                 continue
         if not starts:

@@ -5,8 +5,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
-from projective_servo.chain import element_displacements, image_jacobian, point_jacobian, project, stack_views
+from projective_servo.chain import element_displacements, image_jacobian, point_jacobian
 from projective_servo.errors import InputError
+from projective_servo.projection import project, stack_views
 from sim_bridge.testing.synthetic import (
     conjugate,
     metric_chain_points,

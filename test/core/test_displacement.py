@@ -17,10 +17,10 @@ from projective_servo.displacement import (
 from projective_servo.epipolar import (
     canonical_cameras,
     fundamental_matrix,
-    project,
     triangulate,
 )
 from projective_servo.errors import DegenerateError, InputError
+from projective_servo.projection import project
 from projective_servo.testing import random_projective_frame
 
 # ------------------------------------------------------------------------------------- test scenes

@@ -14,12 +14,11 @@ from projective_servo.epipolar import (
     canonical_cameras,
     fundamental_from_cameras,
     fundamental_matrix,
-    project,
-    reprojection_residuals,
     sampson_distance,
     triangulate,
 )
 from projective_servo.errors import DegenerateError, InputError
+from projective_servo.projection import project, reprojection_residuals
 from projective_servo.testing import random_projective_frame
 
 WIDTH, HEIGHT = 768, 576

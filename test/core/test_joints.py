@@ -4,10 +4,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
+from scipy.spatial.transform import Rotation
 
 from projective_servo.errors import DegenerateError, InputError
 from projective_servo.joints import (
     J_ROTATION,
+    J_TRANSLATION,
     check_generator,
     joint_exp,
     joint_log,
@@ -18,6 +20,7 @@ from projective_servo.joints import (
     ptrans_generator,
     ptrans_log,
 )
+from projective_servo.projection import skew
 from projective_servo.testing import random_projective_frame
 from sim_bridge.testing.synthetic import (
     conjugate,
@@ -41,6 +44,17 @@ def _revolute(seed):
 def test_rodrigues_equals_expm(seed, theta):
     _, G, _ = _revolute(seed)
     np.testing.assert_allclose(prot_exp(G, theta), expm(theta * G), atol=1e-9 * np.abs(G).max() ** 2)
+
+
+@pytest.mark.parametrize('seed', range(3))
+def test_rodrigues_of_a_unit_axis_is_the_rotation_matrix(seed):
+    rng = np.random.default_rng(seed)
+    w = rng.normal(size=3)
+    w /= np.linalg.norm(w)
+    theta = rng.uniform(-np.pi, np.pi, 5)
+    R = prot_exp(skew(w), theta, check=False)                     # batched over the angles
+    np.testing.assert_allclose(R, Rotation.from_rotvec(theta[:, None] * w).as_matrix(), atol=1e-14)
+    np.testing.assert_allclose(ptrans_exp(J_TRANSLATION, theta, check=False)[:, 2, 3], theta)
 
 
 @settings(max_examples=40)
