@@ -49,12 +49,16 @@ def true_image_jacobian(world: StereoArmWorld, q, markers=None, eps: float = 1e-
 def joint_error_bound(world: StereoArmWorld, q, sigma: float, markers=None, frames: int = 1) -> np.ndarray:
     """Cramér–Rao lower bound (n,) on the std of each joint estimated from ``frames`` stereo frames.
 
-    std(q_k) >= sigma / sqrt(frames) * sqrt(((J^T J)^-1)_kk), J = :func:`true_image_jacobian`.
+    std(q_k) >= sigma / sqrt(frames) * sqrt(((J^T J)^-1)_kk), J = :func:`true_image_jacobian`. For a
+    redundant arm (rank J < n) the pseudo-inverse: the bound on the part of q the images determine (the
+    row space of J).
     """
     if not np.isfinite(sigma) or sigma < 0 or frames < 1:
         raise InputError(f'joint_error_bound: need sigma >= 0 and frames >= 1, got {sigma}, {frames}')
     J = true_image_jacobian(world, q, markers)
-    return sigma / np.sqrt(frames) * np.sqrt(np.diag(np.linalg.inv(J.T @ J)))
+    JtJ = J.T @ J
+    inverse = np.linalg.inv(JtJ) if np.linalg.matrix_rank(J) == J.shape[1] else np.linalg.pinv(JtJ, hermitian=True)
+    return sigma / np.sqrt(frames) * np.sqrt(np.diag(inverse))
 
 
 def tool_pose_error(world: StereoArmWorld, q, q_ref) -> tuple[float, float]:

@@ -24,7 +24,7 @@ def _files() -> list[Path]:
 
 def test_the_scan_sees_the_tree():
     names = {p.relative_to(REPO).as_posix() for p in _files()}
-    assert {'README.md', 'projective_servo/model.py', 'sim_bridge/study.py', 'doc/ERRATA.md'} <= names
+    assert {'README.md', 'projective_servo/model.py', 'sim_bridge/study/core.py', 'doc/ERRATA.md'} <= names
 
 
 def test_no_machine_paths_or_outside_notes():

@@ -64,6 +64,18 @@ THIRD_PARTY = {
 PIP_KEYS = {'python3-pybullet-pip', 'python3-rosbags-pip', 'mcap-ros2-support'}
 
 
+#: import name -> PyPI name in requirements-dev.txt: optional extras, imported only inside the function that
+#: needs them, with a clear message when missing (sim_bridge/study/runner.py)
+OPTIONAL = {'dask': 'dask[distributed]', 'tqdm': 'tqdm'}
+
+
+def test_optional_extras_are_pinned_in_requirements_dev():
+    dev = {line.split('==')[0].strip().lower() for line in (REPO / 'requirements-dev.txt').read_text().splitlines()
+           if line.strip() and line[0] != '#'}
+    for module, name in OPTIONAL.items():
+        assert name in dev, f'{module}: {name} missing from requirements-dev.txt'
+
+
 def test_third_party_imports_are_declared_twice():
     """Every non-ROS dependency the package imports is in package.xml (rosdep) and requirements.txt (pip)."""
     from catkin_pkg.package import parse_package
@@ -74,9 +86,9 @@ def test_third_party_imports_are_declared_twice():
     ours = {'projective_servo', 'sim_bridge', 'rclpy', 'ament_index_python', '__future__'}
     foreign = {m for m in imported - ours - set(sys.stdlib_module_names)
                if not m.endswith(('_msgs', '_srvs', '_interfaces'))}
-    unknown = foreign - set(THIRD_PARTY)
+    unknown = foreign - set(THIRD_PARTY) - set(OPTIONAL)
     assert not unknown, f'imports not mapped to a rosdep key and a pip name: {sorted(unknown)}'
-    for module in foreign:
+    for module in foreign - set(OPTIONAL):
         key, name = THIRD_PARTY[module]
         assert key is None or key in exec_deps, f'{module}: {key} missing from package.xml'
         assert name in pip, f'{module}: {name} missing from requirements.txt'

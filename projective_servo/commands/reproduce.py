@@ -1,14 +1,15 @@
 """Reproduce the paper's servoing study (section 6) offline and compare it with alternatives.
 
-For every noise level, number of servo markers and seed: an acquisition on the paper's 7-view
-protocol and/or the multi-angle protocol -> calibration -> a goal taught by showing -> servoing
+For every scene, task, noise level, number of servo markers and seed: an acquisition on the paper's
+7-view protocol and/or the multi-angle protocol -> calibration -> a goal taught by showing -> servoing
 from the task's start, by the projective servo (learned model) and, through the same loop with the
 same features and noise, by a metric stereo IBVS with the true cameras and kinematics
 ("calibrated") and by an online Broyden-estimated Jacobian ("broyden", Jagersand & Nelson 1996).
 Final joint errors are compared with the per-frame Cramer-Rao bound and with the paper's figures.
 
-Writes ``report.md`` (table, decay plots), ``results.json`` and PNGs into ``--out``. Runs on the
-simulator's geometry only (no ROS, no rendering); deterministic for given arguments.
+Writes ``report.md`` (tables, figures), ``results.json`` and PNGs into ``--out``. Runs on the
+simulator's geometry only (no ROS, no rendering), in ``--jobs`` worker processes or on a Dask cluster
+(``--scheduler``); deterministic for given arguments, whatever the number of workers.
 """
 from __future__ import annotations
 
@@ -20,29 +21,41 @@ from pathlib import Path
 HELP = 'reproduce the paper\'s servo study offline and compare with calibrated IBVS and Broyden'
 
 PROTOCOL_CHOICES = ('paper', 'multi')
+NOISE_CHOICES = ('loop', 'acquisition')
 
 
 def add_arguments(parser):
+    parser.add_argument('--scene', action='append', type=Path, default=None,
+                        help='scene file (repeatable; default: every config/scene_*.yaml shipped)')
     parser.add_argument('--seeds', type=int, default=3, help='number of seeds (0 .. N-1), default 3')
     parser.add_argument('--sigma', type=float, nargs='+', default=[0.5, 0.1],
                         help='pixel noise levels (px), default 0.5 0.1')
+    parser.add_argument('--noise', nargs='+', choices=NOISE_CHOICES, default=['loop'],
+                        help='loop: noise in every servo frame and the taught goal (default); acquisition: '
+                             'noise in the acquisition only, exact servo frames and goal (the paper\'s)')
     parser.add_argument('--protocol', nargs='+', choices=PROTOCOL_CHOICES, default=list(PROTOCOL_CHOICES),
                         help='acquisition protocols of the projective servo: paper (7 views), multi (25)')
     parser.add_argument('--markers', type=int, nargs='+', default=[3, 7],
                         help='servo marker counts: 3 = the paper\'s face markers, 7 = all; default 3 7')
-    parser.add_argument('--task', default='bent_paper',
-                        help='scene task (default bent_paper: the paper-like motion with the elbow bent; the '
-                             '"paper" task straddles the elbow singularity)')
-    parser.add_argument('--zero-task', default='bent_home',
-                        help='scene task whose start is the acquisition\'s zero reference (default bent_home)')
+    parser.add_argument('--task', action='append', default=None,
+                        help='scene task (repeatable; default bent_paper where the scene has it, else its tasks '
+                             'that move: the PUMA\'s "paper" task straddles the elbow singularity)')
+    parser.add_argument('--zero-task', default=None,
+                        help='scene task whose start is the acquisition\'s zero reference (default bent_home, '
+                             'else home)')
     parser.add_argument('--methods', nargs='+', default=None,
                         help='subset of: calibrated broyden projective-paper projective-multi (default: all for '
                              'the chosen protocols)')
     parser.add_argument('--gain', type=float, default=4.0,
                         help='servo gain lambda of eq. (47), 1/s (the camera runs at 20 frames/s); default 4')
     parser.add_argument('--max-frames', type=int, default=200, help='control updates allowed per run')
+    parser.add_argument('--jobs', type=int, default=None,
+                        help='worker processes (default: the machine\'s cores; 1 = this process)')
+    parser.add_argument('--scheduler', default=None,
+                        help='run on Dask: "local" (a LocalCluster of --jobs workers for this run) or the '
+                             'address of a running dask.distributed scheduler (needs dask[distributed])')
     parser.add_argument('--out', type=Path, default=None, help='output folder (default runs/reproduce-<time>)')
-    parser.add_argument('--quiet', action='store_true', help='no per-run progress lines')
+    parser.add_argument('--quiet', action='store_true', help='no progress bar or progress lines')
 
 
 def _check(args):
@@ -58,18 +71,46 @@ def _check(args):
         raise InputError(f'--gain must be a finite number > 0, got {args.gain}')
     if args.max_frames < 1:
         raise InputError(f'--max-frames must be >= 1, got {args.max_frames}')
+    if args.jobs is not None and args.jobs < 1:
+        raise InputError(f'--jobs must be >= 1, got {args.jobs}')
+    for scene in args.scene or ():
+        if not scene.is_file():
+            raise InputError(f'--scene: no scene file {scene}')
+
+
+def _scene_tasks(world, args):
+    """The tasks of one scene (named ones checked against the scene, which names what is missing)."""
+    from sim_bridge.study.tasks import default_named_tasks, named_tasks
+
+    from ..errors import InputError
+    names = world.scene.task_names
+    for value in [*(args.task or ()), *([args.zero_task] if args.zero_task else [])]:
+        if value not in names:
+            raise InputError(f'--task/--zero-task: no task {value!r} in scene {world.scene.name!r}; tasks: {names}')
+    return named_tasks(world, args.task) if args.task else default_named_tasks(world)
+
+
+def _cases(args, methods, settings):
+    from sim_bridge.study import Case
+    from sim_bridge.study.tasks import shipped_scenes
+    from sim_bridge.world import StereoArmWorld
+    cases = []
+    for scene in args.scene or shipped_scenes():
+        scene = str(Path(scene).resolve())
+        with StereoArmWorld(scene, render=False) as world:
+            tasks = _scene_tasks(world, args)
+        for noise in args.noise:
+            for task in tasks:
+                for sigma in args.sigma:
+                    for seed in range(args.seeds):
+                        for m in args.markers:
+                            cases.append(Case(scene, task, float(sigma), int(m), seed, noise, methods, settings))
+    return cases
 
 
 def run(args) -> int:
     _check(args)
-    from sim_bridge.study import (
-        StudySettings,
-        method_names,
-        run_study,
-        summarize,
-        write_report,
-    )
-    from sim_bridge.world import StereoArmWorld
+    from sim_bridge.study import StudySettings, method_names, run_cases, summarize, write_report
 
     from ..errors import InputError
 
@@ -80,22 +121,14 @@ def run(args) -> int:
         raise InputError(f'--methods: unknown {unknown}; expected some of {list(known)}')
     out = (args.out or Path('runs') / time.strftime('reproduce-%Y%m%d-%H%M%S')).resolve()
     settings = StudySettings(max_frames=args.max_frames, zero_task=args.zero_task, gain=args.gain)
-    log = None if args.quiet else (lambda line: print(line, flush=True))
-    with StereoArmWorld(render=False) as world:
-        names = [t.name for t in world.scene.tasks]
-        for option, value in (('--task', args.task), ('--zero-task', args.zero_task)):
-            if value not in names:
-                raise InputError(f'{option}: no task {value!r} in the scene; tasks: {names}')
-        t0 = time.perf_counter()
-        results = run_study(seeds=tuple(range(args.seeds)), sigmas=tuple(args.sigma), protocols=tuple(args.protocol),
-                            markers=tuple(args.markers), task=args.task, methods=methods, settings=settings,
-                            world=world, log=log)
-        seconds = time.perf_counter() - t0
+    cases = _cases(args, methods, settings)
+    t0 = time.perf_counter()
+    results = run_cases(cases, jobs=args.jobs, scheduler=args.scheduler, progress=not args.quiet)
+    seconds = time.perf_counter() - t0
     command = 'projective-servo ' + ' '.join(sys.argv[1:]) if sys.argv[1:] else 'projective-servo reproduce'
     path = write_report(results, out, settings, command=command)
-    rows = summarize(results)
     print(f'reproduce: {len(results)} runs in {seconds:.0f} s; report {path}')
-    for r in rows:
+    for r in summarize(results):
         print(f'  {r["method"]:17s} sigma {r["sigma"]:<4g} markers {r["markers"]}: success '
               f'{100 * r["success_rate"]:.0f}%, iterations {r["iterations"]:.0f}, error/bound (median of max) '
               f'{r["ratio_max"]:.2f}')

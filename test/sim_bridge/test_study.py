@@ -1,24 +1,31 @@
 """The reproduction study: acquisition -> calibration -> teaching -> servoing -> evaluation, and its report."""
+import io
 import json
 
 import numpy as np
 import pytest
 
 from projective_servo.cli import main as cli_main
+from projective_servo.resources import config_file
 from sim_bridge.study import (
     PAPER_ERRORS_DEG,
+    Case,
+    Progress,
     RunResult,
     StudySettings,
+    StudyTask,
     acquire,
     image_path_deviation,
     markdown_table,
     noise_floor_ratio,
     run_case,
+    run_cases,
     servo_markers,
     stream,
     summarize,
     write_report,
 )
+from sim_bridge.world import StereoArmWorld
 
 
 @pytest.fixture(scope='module')
@@ -123,14 +130,76 @@ def test_report_table_and_plots(paper_case, tmp_path):
 
 def test_reproduce_command(tmp_path, capsys):
     out = tmp_path / 'rep'
-    rc = cli_main(['reproduce', '--seeds', '1', '--sigma', '0.5', '--markers', '7', '--protocol', 'paper',
-                   '--methods', 'calibrated', 'projective-paper', '--task', 'bent_small', '--out', str(out),
-                   '--quiet'])
+    puma = str(config_file('scene_puma.yaml'))
+    rc = cli_main(['reproduce', '--scene', puma, '--seeds', '1', '--sigma', '0.5', '--markers', '7', '--protocol',
+                   'paper', '--methods', 'calibrated', 'projective-paper', '--task', 'bent_small', '--out', str(out),
+                   '--quiet', '--jobs', '1'])
     assert rc == 0
     assert (out / 'report.md').is_file() and (out / 'decay_sigma0.5_markers7.png').is_file()
     assert 'projective-paper  sigma 0.5  markers 7: success 100%' in capsys.readouterr().out
-    assert cli_main(['reproduce', '--task', 'nowhere', '--out', str(out)]) == 2
-    assert "no task 'nowhere'" in capsys.readouterr().err
+    assert cli_main(['reproduce', '--scene', puma, '--task', 'nowhere', '--out', str(out)]) == 2
+    assert "no task 'nowhere' in scene 'puma560_paper'" in capsys.readouterr().err
+    # the default scenes are every shipped one: a PUMA task is not in the KUKA's scene
+    assert cli_main(['reproduce', '--task', 'bent_small', '--out', str(out)]) == 2
+    assert "no task 'bent_small' in scene 'kuka_iiwa_7r'" in capsys.readouterr().err
+    assert cli_main(['reproduce', '--jobs', '0', '--out', str(out)]) == 2
+    assert '--jobs must be >= 1' in capsys.readouterr().err
     assert cli_main(['reproduce', '--seeds', '0', '--out', str(out)]) == 2
     assert cli_main(['reproduce', '--gain', '0', '--out', str(out)]) == 2
     assert '--gain must be' in capsys.readouterr().err
+
+
+def test_records_do_not_depend_on_the_number_of_workers():
+    """1 job, 2 jobs and a local Dask cluster give the same records, in the same order."""
+    pytest.importorskip('dask.distributed', reason='dask[distributed] is in requirements-dev.txt')
+    scene = str(config_file('scene_puma.yaml'))
+    settings = StudySettings(max_frames=40)
+    with StereoArmWorld(scene, render=False) as w:
+        small = StudyTask.named(w, 'bent_small')
+    cases = [Case(scene, small, 0.5, 7, seed, noise, ('calibrated', 'projective-paper'), settings)
+             for seed, noise in ((0, 'loop'), (1, 'acquisition'), (0, 'acquisition'))]
+    out = io.StringIO()
+    serial = run_cases(cases, jobs=1, stream=out)
+    assert 'runs: 6/6 done' in out.getvalue() and 'calibrations: 2/2 done' in out.getvalue()
+    assert [(r.seed, r.noise, r.method) for r in serial] == [
+        (0, 'loop', 'calibrated'), (0, 'loop', 'projective-paper'), (1, 'acquisition', 'calibrated'),
+        (1, 'acquisition', 'projective-paper'), (0, 'acquisition', 'calibrated'),
+        (0, 'acquisition', 'projective-paper')]
+    assert all(r.scene == 'puma560_paper' and r.task_family == 'named' for r in serial)
+    assert len({json.dumps(r.record()) for r in serial}) == 6          # the cases differ
+    for kwargs in ({'jobs': 2}, {'jobs': 2, 'scheduler': 'local'}):
+        other = run_cases(cases, progress=False, **kwargs)
+        assert len(other) == len(serial)
+        for a, b in zip(serial, other):
+            if a.method == 'calibrated':          # the study's own arithmetic: the same bits
+                assert json.dumps(a.record()) == json.dumps(b.record()), kwargs
+            else:
+                _assert_same_record(a.record(), b.record())
+
+
+def _assert_same_record(a, b, path='record'):
+    """Equal, except floats within 1e-6 relative: the calibration's bundle adjustment is reproducible
+    only to ~1e-6 of its parameters (it depends on how numpy's buffers happen to be aligned, even
+    within one process), and a learned model carries that into the servo's last digits."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _assert_same_record(a[k], b[k], f'{path}.{k}')
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for k, (x, y) in enumerate(zip(a, b)):
+            _assert_same_record(x, y, f'{path}[{k}]')
+    elif isinstance(a, float):
+        assert a == pytest.approx(b, rel=1e-6, abs=1e-9, nan_ok=True), path
+    else:
+        assert a == b, path
+
+
+def test_progress_lines_without_a_terminal():
+    out = io.StringIO()
+    p = Progress(4, 'runs', out, every=0.0)
+    p.update(1)
+    p.update(3, failures=1)
+    lines = out.getvalue().splitlines()
+    assert lines[0].startswith('runs: 1/4 done, 0 failures') and 's left' in lines[0]
+    assert lines[1].startswith('runs: 4/4 done, 1 failures')

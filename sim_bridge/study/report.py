@@ -1,0 +1,244 @@
+"""The study's summary tables, findings, figures, ``report.md`` and ``results.json`` (see :mod:`sim_bridge.study`)."""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from .core import FRAME_PERIOD, PAPER_ERRORS_DEG, PAPER_ITERATIONS, StudySettings, noise_floor_ratio
+
+__all__ = ['findings', 'markdown_table', 'plot_decay', 'plot_joints', 'summarize', 'write_report']
+
+
+def summarize(results) -> list[dict]:
+    """Per (method, sigma, markers): medians over seeds, in the order first seen."""
+    groups: dict = {}
+    for r in results:
+        groups.setdefault((r.method, r.sigma, r.markers), []).append(r)
+    rows = []
+    for (method, sigma, markers), rs in groups.items():
+        err = np.array([r.joint_error_deg for r in rs])
+        bound = np.array([r.bound_deg for r in rs])
+        conv = [r.iterations for r in rs if r.converged]
+        model_err = [r.info['model_error_px'] for r in rs if 'model_error_px' in r.info]
+        rows.append({'method': method, 'sigma': sigma, 'markers': markers, 'runs': len(rs),
+                     'success_rate': float(np.mean([r.success for r in rs])),
+                     'converged_rate': float(np.mean([r.converged for r in rs])),
+                     'iterations': float(np.median(conv)) if conv else float('nan'),
+                     'exploration_frames': int(np.median([r.exploration_frames for r in rs])),
+                     'joint_error_deg': np.median(err, axis=0).tolist(),
+                     'bound_deg': np.median(bound, axis=0).tolist(),
+                     'ratio_max': float(np.median((err / bound).max(axis=1))),
+                     'ratio_median': float(np.median(err / bound)),
+                     'model_error_px': float(np.median(model_err)) if model_err else float('nan'),
+                     'image_path_deviation_px': float(np.nanmedian([r.image_path_deviation_px for r in rs]))
+                     if any(np.isfinite(r.image_path_deviation_px) for r in rs) else float('nan'),
+                     'states': {st: sum(r.state == st for r in rs) for st in sorted({r.state for r in rs})},
+                     'task': rs[0].task})
+    return rows
+
+
+def _fmt(values, digits=2):
+    return ', '.join(f'{v:.{digits}f}' for v in values)
+
+
+def markdown_table(rows, settings: StudySettings | None = None) -> str:
+    """The comparison table (markdown), with the paper's figures per noise level."""
+    settings = settings or StudySettings()
+    g = settings.gain * FRAME_PERIOD
+    floor = noise_floor_ratio(settings.goal_frames, g)
+    head = ('| method | sigma (px) | markers | success | iterations (median) | final joint error, median (deg) '
+            '| per-frame CR bound (deg) | error/bound (median per joint; median of max) | model error on path (px) '
+            '| image path deviation (px) |\n'
+            '|---|---|---|---|---|---|---|---|---|---|\n')
+    lines = []
+    for sigma in sorted({r['sigma'] for r in rows}, reverse=True):
+        if sigma in PAPER_ERRORS_DEG:
+            lines.append(f'| paper (Ruf & Horaud 1999) | {sigma:g} | 3 | - | {PAPER_ITERATIONS} | '
+                         f'{_fmt(PAPER_ERRORS_DEG[sigma])} | - | - | - | - |')
+        for r in rows:
+            if r['sigma'] != sigma:
+                continue
+            it = f'{r["iterations"]:.0f}' if np.isfinite(r['iterations']) else '-'
+            if r['exploration_frames']:
+                it += f' (+{r["exploration_frames"]} exploring)'
+            model = f'{r["model_error_px"]:.2f}' if np.isfinite(r['model_error_px']) else '-'
+            dev = r['image_path_deviation_px']
+            dev = f'{dev:.1f}' if np.isfinite(dev) else '-'
+            lines.append(f'| {r["method"]} | {sigma:g} | {r["markers"]} | '
+                         f'{100 * r["success_rate"]:.0f}% ({r["runs"]}) | {it} | {_fmt(r["joint_error_deg"], 3)} | '
+                         f'{_fmt(r["bound_deg"])} | {r["ratio_median"]:.2f}; {r["ratio_max"]:.2f} | {model} | {dev} |')
+    notes = (f'\nSuccess = converged (max image error below {settings.tolerance_sigma:g} sigma sqrt(1 + 1/'
+             f'{settings.goal_frames}) for {settings.settle_frames} frames) with every joint within '
+             f'{settings.success_ratio:g} per-frame CR bounds of the goal. A correct servo ends with a joint '
+             f'error of std ~ {floor:.2f} x the bound (goal averaged over {settings.goal_frames} frames, gain '
+             f'{g:.2f} per frame), i.e. a median |error|/bound of ~ {0.674 * floor:.2f}. Model error on path = '
+             f'RMS prediction error of all markers on the straight joint path start-goal; image path deviation = '
+             f'largest distance of the noise-free image error stack from the straight line to the goal '
+             f'(Fig. 2; the calibrated method\'s value is what the curvature of the reachable images forces, an '
+             f'excess over it is due to the Jacobian).\n')
+    return head + '\n'.join(lines) + '\n' + notes
+
+
+def findings(rows) -> list[str]:
+    """Plain-language comparisons computed from the summary rows (one bullet each)."""
+    out = []
+    by = {(r['method'], r['sigma'], r['markers']): r for r in rows}
+    for (method, sigma, markers), r in by.items():
+        ref = by.get(('calibrated', sigma, markers))
+        if method == 'calibrated' or ref is None:
+            continue
+        out.append(f'- {method} at {sigma:g} px, {markers} markers: success {100 * r["success_rate"]:.0f}% '
+                   f'(calibrated {100 * ref["success_rate"]:.0f}%), median iterations {r["iterations"]:.0f} '
+                   f'(calibrated {ref["iterations"]:.0f}), median of max error/bound {r["ratio_max"]:.2f} '
+                   f'(calibrated {ref["ratio_max"]:.2f}); final states '
+                   + ', '.join(f'{k} {v}' for k, v in r['states'].items()) + '.')
+    for sigma, paper in PAPER_ERRORS_DEG.items():
+        ref = by.get(('calibrated', sigma, 3))
+        if ref is None:
+            continue
+        below = [f'joint {k + 1} ({b / p:.1f}x)' for k, (p, b) in enumerate(zip(paper, ref['bound_deg']))
+                 if b >= 2 * p]
+        if below:
+            out.append(f'- The paper\'s final errors at {sigma:g} px lie at least 2x below this scene\'s per-frame '
+                       f'CR bound (3 markers, at this goal) for {", ".join(below)}. Several joints that far inside '
+                       f'their bounds in one noisy run is unlikely (doc/servo_accuracy.md); the paper\'s scene '
+                       f'and task differ from this one, so compare orders of magnitude, not joint by joint.')
+    return out
+
+
+def plot_decay(results, path, title: str = '') -> Path:
+    """The image error decay (Fig. 5 style) of one case per method: one panel per method, log scale.
+
+    Thin lines: |components| of the measured error stack; thick: the noise-free RMS error; dashed:
+    sigma.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    results = list(results)
+    fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 3.4), sharey=True, squeeze=False)
+    for ax, r in zip(axes[0], results):
+        comp = [c for c in r.components_px if c]
+        if comp:
+            C = np.abs(np.array(comp))
+            ax.semilogy(np.arange(1, len(C) + 1), np.maximum(C, 1e-3), lw=0.6, alpha=0.6)
+        if r.true_error_rms_px:
+            ax.semilogy(np.arange(1, len(r.true_error_rms_px) + 1), np.maximum(r.true_error_rms_px, 1e-3),
+                        'k', lw=2, label='noise-free RMS')
+        ax.axhline(r.sigma, color='gray', ls='--', lw=1, label=f'sigma = {r.sigma:g} px')
+        ax.set_title(f'{r.method}: {r.state}, {r.iterations} it.', fontsize=9)
+        ax.set_xlabel('iteration')
+        ax.grid(True, which='both', alpha=0.3)
+    axes[0][0].set_ylabel('|image error| (px)')
+    axes[0][0].legend(fontsize=7, loc='upper right')
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_joints(results, path, title: str = '') -> Path:
+    """Joint-space trajectories (Fig. 4 style) of one case: one panel per joint, one line per method.
+
+    Dotted: the goal configuration.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    results = [r for r in results if r.q_path_deg]
+    n = len(results[0].q_goal_deg) if results else 0
+    cols = min(n, 3) or 1
+    rows = max(1, math.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols, 2.6 * rows), squeeze=False)
+    for k in range(rows * cols):
+        ax = axes[k // cols][k % cols]
+        if k >= n:
+            ax.axis('off')
+            continue
+        for r in results:
+            Q = np.array(r.q_path_deg)
+            ax.plot(np.arange(1, len(Q) + 1), Q[:, k], lw=1.2, label=r.method)
+        ax.axhline(results[0].q_goal_deg[k], color='k', ls=':', lw=1)
+        ax.set_title(f'joint {k + 1}', fontsize=9)
+        ax.set_xlabel('iteration', fontsize=8)
+        ax.set_ylabel('deg', fontsize=8)
+        ax.grid(True, alpha=0.3)
+    if results:
+        axes[0][0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def write_report(results, out_dir, settings: StudySettings | None = None, command: str = '') -> Path:
+    """report.md (the table, per-case details, decay plots) and results.json into ``out_dir``."""
+    settings = settings or StudySettings()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results = list(results)
+    rows = summarize(results)
+    (out / 'results.json').write_text(json.dumps({'settings': asdict(settings), 'summary': rows,
+                                                  'runs': [r.to_dict() for r in results]}, indent=1))
+    task = results[0].task if results else '?'
+    parts = [f'# Reproduction of Ruf & Horaud 1999, section 6 (task {task!r})\n']
+    if command:
+        parts.append(f'Command: `{command}`\n')
+    parts.append(_study_doc().split('\n\n', 1)[1].split('Everything is deterministic')[0].strip() + '\n')
+    parts.append('## Results (medians over seeds)\n')
+    parts.append(markdown_table(rows, settings))
+    lines = findings(rows)
+    if lines:
+        parts.append('## Findings\n')
+        parts.append('\n'.join(lines) + '\n')
+    parts.append('## Image error decay (Fig. 5) and joint trajectories (Fig. 4), first seed of each case\n')
+    cases: dict = {}
+    for r in results:
+        cases.setdefault((r.sigma, r.markers), []).append(r)
+    for (sigma, markers), rs in cases.items():
+        first = min(r.seed for r in rs)
+        sel = [r for r in rs if r.seed == first]
+        name = f'decay_sigma{sigma:g}_markers{markers}.png'
+        plot_decay(sel, out / name, f'{task}, sigma = {sigma:g} px, {markers} markers, seed {first}')
+        parts.append(f'![decay sigma {sigma:g} markers {markers}]({name})\n')
+        joints = f'joints_sigma{sigma:g}_markers{markers}.png'
+        plot_joints(sel, out / joints, f'{task}, sigma = {sigma:g} px, {markers} markers, seed {first}: joint '
+                    f'trajectories')
+        parts.append(f'![joints sigma {sigma:g} markers {markers}]({joints})\n')
+    parts.append('## Calibrations\n')
+    seen = set()
+    for r in results:
+        if r.method.startswith('projective-') and (r.method, r.sigma, r.seed) not in seen:
+            seen.add((r.method, r.sigma, r.seed))
+            i = r.info
+            figures = (f'{i["views"]} views, RMS {i.get("calibration_rms_px", float("nan")):.3f} px, model error '
+                       f'on the path {i.get("model_error_px", float("nan")):.2f} px, {i.get("seconds", 0):.1f} s')
+            if i.get('replaced_views_deg'):
+                figures += '; views replaced (markers out of view): ' + ', '.join(
+                    f'{a} -> {b}' for a, b in i['replaced_views_deg'])
+            if i.get('dropped_views_deg'):
+                figures += f'; dropped views (too few markers seen) {i["dropped_views_deg"]}'
+            if i.get('calibration_error'):
+                figures += f'; FAILED: {i["calibration_error"]}'
+            parts.append(f'- {r.method}, sigma {r.sigma:g}, seed {r.seed}: {figures}')
+    parts.append('')
+    path = out / 'report.md'
+    path.write_text('\n'.join(parts) + '\n')
+    return path
+
+
+def _study_doc() -> str:
+    from . import __doc__ as doc
+    return doc or ''
