@@ -241,6 +241,13 @@ class ServoController:
         ServoConfigError / ModelMismatchError / InputError leave the controller as it was. The
         state is kept; convergence and divergence histories restart.
         """
+        self.check_config(config)
+        self.config = config
+        self._desired_cache = {}
+        self._reset_histories()
+
+    def check_config(self, config: ServoConfig) -> None:
+        """Raise what :meth:`reconfigure` would raise for ``config``, changing nothing."""
         if not isinstance(config, ServoConfig):
             raise ServoConfigError(f'config: expected a ServoConfig, got {type(config).__name__}')
         if config.joints != self.config.joints:
@@ -251,9 +258,6 @@ class ServoController:
             trial.set_model(self.model)
         if self.goal is not None:
             trial.set_goal(self.goal, self.goal_configuration if self._goal_q_given else None)
-        self.config = config
-        self._desired_cache = {}
-        self._reset_histories()
 
     def _candidate_markers(self, goal: StereoFeatures | None = None) -> list:
         """Configured markers that the goal has and the model reconstructs, in configured order."""

@@ -18,6 +18,7 @@ import numpy as np
 
 from .control import AdaptiveGain, JacobianMode
 from .errors import InputError
+from .settings import setting
 
 __all__ = ['ServoConfig', 'ServoConfigError', 'minimum_markers']
 
@@ -73,7 +74,8 @@ class ServoConfig:
     singular_threshold, max_damping : float
         Damped least squares (fractions of the largest singular value; see ``control``).
     velocity_limits : tuple (n,) or None
-        |qdot_k| limits, rad/s or m/s (inf = none); the whole vector is scaled to respect them.
+        |qdot_k| limits, rad/s or m/s (inf = none for that joint, None = none); the whole vector is
+        scaled to respect them. 1 rad/s (or m/s) by default: nothing moves fast unless asked.
     position_lower, position_upper : tuple (n,) or None
         Joint limits, rad or m (``-inf``/``inf`` for an unlimited joint); None = no limits.
     limit_slow_margin, limit_halt_margin : tuple (n,)
@@ -102,31 +104,58 @@ class ServoConfig:
         (needed by the 'desired' and 'mean' Jacobians).
     """
 
-    joints: tuple
-    markers: tuple | None = None
-    gain: float = 4.0
-    adaptive_gain: bool = False
-    gain_zero: float = 6.0
-    gain_inf: float = 2.0
-    gain_slope: float = 0.1
-    jacobian: str = 'current'
-    singular_threshold: float = 0.002
-    max_damping: float = 0.005
-    velocity_limits: tuple | None = None
-    position_lower: tuple | None = None
-    position_upper: tuple | None = None
-    limit_slow_margin: tuple | float = 0.1
-    limit_halt_margin: tuple | float = 0.02
-    singularity_slow_threshold: float = 300.0
-    singularity_halt_threshold: float = 3000.0
-    input_timeout: float = 0.1
-    min_markers: int | None = None
-    tolerance_px: float = 2.0
-    settle_frames: int = 5
-    divergence_frames: int = 5
-    divergence_growth_px: float = 2.0
-    stall_frames: int = 100
-    goal_fit_tolerance_px: float = 5.0
+    # one declaration per setting: the node's parameter, its description and range (projective_servo.settings)
+    joints: tuple = setting(description='joint names, in the order of the command (as the '
+                            'JointGroupVelocityController); the model must have exactly these joints',
+                            kind='str[]', read_only=True,
+                            ros_default=('joint1', 'joint2', 'joint3', 'joint4', 'joint5', 'joint6'))
+    markers: tuple | None = setting(None, 'marker ids to servo on (the paper: 3 on one face); [] = every marker '
+                                    'of the goal and model', kind='int[]', range=(0, 2 ** 32 - 1))
+    gain: float = setting(4.0, 'constant gain lambda of qdot = -lambda J^+ (s - s*) (eq. 47), 1/s', range=(1e-6, 1e3))
+    adaptive_gain: bool = setting(False, "use ViSP's adaptive gain (gain_zero, gain_inf, gain_slope) instead of gain")
+    gain_zero: float = setting(6.0, 'adaptive gain at zero error (lambda_0), 1/s', range=(1e-6, 1e3))
+    gain_inf: float = setting(2.0, 'adaptive gain for a very large error (lambda_inf <= lambda_0), 1/s',
+                              range=(1e-6, 1e3))
+    gain_slope: float = setting(0.1, "adaptive gain's slope at zero error (lambda_0'), 1/(s px); x = max |s - s*| "
+                                'in px', range=(1e-9, 1e3))
+    jacobian: str = setting('current', "where J (eq. 46) is evaluated: 'current', 'desired' or 'mean' (ViSP's "
+                            'vpServo CURRENT, DESIRED, MEAN)')
+    singular_threshold: float = setting(0.002, 'damped least squares: damping starts when sigma_min < this x '
+                                        'sigma_max', range=(1e-9, 1.0))
+    max_damping: float = setting(0.005, 'damped least squares: damping at an exact singularity, x sigma_max',
+                                 range=(1e-9, 1.0))
+    velocity_limits: tuple | None = setting((1.0,), 'per-joint |qdot| limits, rad/s or m/s (one value for all '
+                                            'joints or one per joint; .inf = none for that joint, [] = none); the '
+                                            'whole vector is scaled to respect them', kind='float[]',
+                                            range=(1e-9, math.inf), optional=True)
+    position_lower: tuple | None = setting(None, 'lower joint limits, rad or m (one value or one per joint; -.inf = '
+                                           'none for that joint; [] = none, with position_limits_upper [])',
+                                           kind='float[]', name='position_limits_lower')
+    position_upper: tuple | None = setting(None, 'upper joint limits, rad or m (one value or one per joint; .inf = '
+                                           'none for that joint; [] = none, with position_limits_lower [])',
+                                           kind='float[]', name='position_limits_upper')
+    limit_slow_margin: tuple | float = setting((0.1,), 'within this distance of a limit, motion toward it is slowed '
+                                               '(rad or m; one value or one per joint)', range=(1e-9, math.inf))
+    limit_halt_margin: tuple | float = setting((0.02,), 'within this distance of a limit, motion toward it halts '
+                                               'the servo (rad or m; one value or one per joint)',
+                                               range=(0.0, math.inf))
+    singularity_slow_threshold: float = setting(300.0, 'cond(J) above which motion toward higher cond is slowed',
+                                                range=(1.0, 1e12))
+    singularity_halt_threshold: float = setting(3000.0, 'cond(J) at which motion toward higher cond halts the '
+                                                'servo', range=(1.0, 1e12))
+    input_timeout: float = setting(0.1, 'halt when the latest feature frame or joint state is older than this (s, '
+                                   'receive time on this node)', range=(1e-4, 3600.0))
+    min_markers: int | None = setting(None, 'fewest markers seen in both images to keep servoing; 0 = automatic '
+                                      '(3 for 6 joints: what fixes a rigid body)', kind='int', range=(0, 1000))
+    tolerance_px: float = setting(2.0, 'convergence: max |s - s*| below this (px) ...', range=(1e-6, 1e4))
+    settle_frames: int = setting(5, '... for this many frames in a row', range=(1, 100000))
+    divergence_frames: int = setting(5, 'divergence: the RMS error grew in each of this many frames ...',
+                                     range=(1, 100000))
+    divergence_growth_px: float = setting(2.0, '... and by more than this in total (px)', range=(1e-6, 1e6))
+    stall_frames: int = setting(100, 'stall: halt when the RMS error has not improved by 1 % for this many frames '
+                                'above the tolerance (0 = never)', range=(0, 1000000))
+    goal_fit_tolerance_px: float = setting(5.0, "largest RMS residual (px) when fitting a published goal's joint "
+                                           "values (needed by the 'desired' and 'mean' Jacobians)", range=(1e-6, 1e6))
 
     def __post_init__(self):
         def put(name, value):

@@ -90,7 +90,9 @@ class MarkerSpec:
     rgb : tuple of 3 int
         Nominal colour, 0..255 (the lit colour; only its hue is used for segmentation).
     hue_tolerance : float
-        Half-width of the accepted hue interval, on OpenCV's 0..180 hue scale.
+        Half-width of the accepted hue interval, on OpenCV's 0..180 hue scale. 7 (the value the
+        tracker benchmark measures): two markers' intervals must not overlap, and red and orange
+        (255, 128, 0) of the default marker set are 15.1 apart.
     min_saturation, min_value : int
         Lower bounds (0..255) of HSV saturation and value for a pixel to belong to the marker.
     min_area, max_area : float
@@ -102,7 +104,7 @@ class MarkerSpec:
 
     id: int
     rgb: tuple
-    hue_tolerance: float = 8.0
+    hue_tolerance: float = 7.0
     min_saturation: int = 80
     min_value: int = 40
     min_area: float = 8.0

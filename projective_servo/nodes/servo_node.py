@@ -27,8 +27,8 @@ or come from another machine's clock). While not servoing it publishes no comman
 cancel another controller's motion) unless ``publish_when_idle`` asks for zeros on every frame
 (for a synchronous simulator that waits for an answer on the command topic).
 
-Shutdown (SIGINT, SIGTERM): the node installs its own handlers instead of rclpy's (which would shut
-the context down before anything could be published), stops servoing and publishes one zero
+Shutdown (SIGINT, SIGTERM; :func:`~projective_servo.nodes.running.run_node`, whose handlers keep the
+context valid until the node is done, unlike rclpy's): the node stops servoing and publishes one zero
 command if its last command was not zero (or it was servoing), waits for the subscribers to
 acknowledge it, then shuts down. An idle node that published nothing, or zeros last, publishes
 nothing more. A second signal ends the process at once.
@@ -47,25 +47,16 @@ evaluation-only namespace: the servo is non-metric.
 from __future__ import annotations
 
 import math
-import signal
 import sys
-import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.duration import Duration
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-)
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray, String
@@ -76,10 +67,13 @@ from ..errors import ProjectiveServoError
 from ..goal import GoalCapture
 from ..model import ProjectiveModel
 from ..servo import ServoConfig, ServoController, ServoState
+from ..settings import setting
 from .conversions import features_from_msg, stamp_to_sec
-from .parameters import descriptor
+from .parameters import NodeParameters
+from .running import run_node
 
-__all__ = ['COMMAND_TOPIC', 'NODE_NAME', 'PARAMETERS', 'SUBSCRIBED_TOPICS', 'ServoNode', 'main']
+__all__ = ['COMMAND_TOPIC', 'CONFIG_OVERRIDES', 'NODE_NAME', 'SETTINGS', 'SUBSCRIBED_TOPICS', 'ServoNode',
+           'ServoNodeSettings', 'main']
 
 NODE_NAME = 'servo'
 COMMAND_TOPIC = topics.VELOCITY_COMMANDS
@@ -94,80 +88,33 @@ STAMP_AGREEMENT = 1.0
 #: how long the exit waits for the subscribers to acknowledge the final zero command (s)
 EXIT_ACK_TIMEOUT = 1.0
 
-DEFAULT_JOINTS = ['joint1', 'joint2', 'joint3', 'joint4', 'joint5', 'joint6']
 INF = float('inf')
 
-#: controller settings: parameter -> (default, description, range or None); mapped onto ServoConfig
-PARAMETERS = {
-    'gain': (4.0, 'constant gain lambda of qdot = -lambda J^+ (s - s*) (eq. 47), 1/s', (1e-6, 1000.0)),
-    'adaptive_gain': (False, "use ViSP's adaptive gain (gain_zero, gain_inf, gain_slope) instead of gain", None),
-    'gain_zero': (6.0, 'adaptive gain at zero error (lambda_0), 1/s', (1e-6, 1000.0)),
-    'gain_inf': (2.0, 'adaptive gain for a very large error (lambda_inf <= lambda_0), 1/s', (1e-6, 1000.0)),
-    'gain_slope': (0.1, "adaptive gain's slope at zero error (lambda_0'), 1/(s px); x = max |s - s*| in px",
-                   (1e-9, 1000.0)),
-    'jacobian': ('current', ("where J (eq. 46) is evaluated: 'current', 'desired' or 'mean' (ViSP's vpServo "
-                  'CURRENT, DESIRED, MEAN)'), None),
-    'singular_threshold': (0.002, 'damped least squares: damping starts when sigma_min < this x sigma_max',
-                           (1e-9, 1.0)),
-    'max_damping': (0.005, 'damped least squares: damping at an exact singularity, x sigma_max', (1e-9, 1.0)),
-    'velocity_limits': ([1.0], ('per-joint |qdot| limits, rad/s or m/s (one value for all joints or one per '
-                         'joint; .inf = none); the whole vector is scaled to respect them'), None),
-    'position_limits_lower': ([-INF], 'lower joint limits, rad or m (one value or one per joint; -.inf = none)',
-                              None),
-    'position_limits_upper': ([INF], 'upper joint limits, rad or m (one value or one per joint; .inf = none)', None),
-    'limit_slow_margin': ([0.1], ('within this distance of a limit, motion toward it is slowed (rad or m; one '
-                           'value or one per joint)'), None),
-    'limit_halt_margin': ([0.02], ('within this distance of a limit, motion toward it halts the servo (rad or '
-                           'm; one value or one per joint)'), None),
-    'singularity_slow_threshold': (300.0, 'cond(J) above which motion toward higher cond is slowed', (1.0, 1e12)),
-    'singularity_halt_threshold': (3000.0, 'cond(J) at which motion toward higher cond halts the servo',
-                                   (1.0, 1e12)),
-    'input_timeout': (0.1, ('halt when the latest feature frame or joint state is older than this (s, receive '
-                       'time on this node)'), (1e-4, 3600.0)),
-    'min_markers': (0, ('fewest markers seen in both images to keep servoing; 0 = automatic (3 for 6 joints: '
-                     'what fixes a rigid body)'), (0, 1000)),
-    'tolerance_px': (2.0, 'convergence: max |s - s*| below this (px) ...', (1e-6, 1e4)),
-    'settle_frames': (5, '... for this many frames in a row', (1, 100000)),
-    'divergence_frames': (5, 'divergence: the RMS error grew in each of this many frames ...', (1, 100000)),
-    'divergence_growth_px': (2.0, '... and by more than this in total (px)', (1e-6, 1e6)),
-    'stall_frames': (100, ('stall: halt when the RMS error has not improved by 1 % for this many frames above '
-                           'the tolerance (0 = never)'), (0, 1000000)),
-    'goal_fit_tolerance_px': (5.0, ("largest RMS residual (px) when fitting a published goal's joint values "
-                               "(needed by the 'desired' and 'mean' Jacobians)"), (1e-6, 1e6)),
-}
-#: node settings
-NODE_PARAMETERS = {
-    'goal_frames': (10, 'frames averaged by ~/capture_goal', (1, 10000)),
-    'capture_timeout': (5.0, '~/capture_goal fails if the frames do not arrive within this (s)', (0.01, 3600.0)),
-    'publish_when_idle': (False, ('publish a zero command on every frame while not servoing (for a synchronous '
-                           'simulator); otherwise zeros are published once, when servoing ends'), None),
-    'watchdog_period': (0.02, 'period (s) of the timer that halts the servo when inputs go stale', (0.001, 10.0)),
-}
+
+@dataclass(frozen=True)
+class ServoNodeSettings:
+    """The node's own settings; the controller's are :class:`~projective_servo.servo.ServoConfig`'s."""
+
+    model_path: str = setting('', 'MODEL.yaml to load at start-up; empty = wait for /projective_model',
+                              read_only=True)
+    goal_frames: int = setting(10, 'frames averaged by ~/capture_goal', range=(1, 10000))
+    capture_timeout: float = setting(5.0, '~/capture_goal fails if the frames do not arrive within this (s)',
+                                     range=(0.01, 3600.0))
+    publish_when_idle: bool = setting(False, 'publish a zero command on every frame while not servoing (for a '
+                                      'synchronous simulator); otherwise zeros are published once, when '
+                                      'servoing ends')
+    watchdog_period: float = setting(0.02, 'period (s) of the timer that halts the servo when inputs go stale',
+                                     range=(0.001, 10.0), read_only=True)
 
 
-def _config_from(values: dict) -> ServoConfig:
-    """ServoConfig from parameter values (ServoConfigError naming the setting)."""
-    lower = [float(v) for v in values['position_limits_lower']]
-    upper = [float(v) for v in values['position_limits_upper']]
-    limits = not (all(math.isinf(v) and v < 0 for v in lower) and all(math.isinf(v) and v > 0 for v in upper))
-    markers = list(values['markers'])
-    return ServoConfig(
-        joints=tuple(values['joints']),
-        markers=tuple(int(m) for m in markers) if markers else None,
-        gain=values['gain'], adaptive_gain=bool(values['adaptive_gain']), gain_zero=values['gain_zero'],
-        gain_inf=values['gain_inf'], gain_slope=values['gain_slope'], jacobian=values['jacobian'],
-        singular_threshold=values['singular_threshold'], max_damping=values['max_damping'],
-        velocity_limits=[float(v) for v in values['velocity_limits']],
-        position_lower=lower if limits else None, position_upper=upper if limits else None,
-        limit_slow_margin=[float(v) for v in values['limit_slow_margin']],
-        limit_halt_margin=[float(v) for v in values['limit_halt_margin']],
-        singularity_slow_threshold=values['singularity_slow_threshold'],
-        singularity_halt_threshold=values['singularity_halt_threshold'],
-        input_timeout=values['input_timeout'], min_markers=int(values['min_markers']) or None,
-        tolerance_px=values['tolerance_px'], settle_frames=int(values['settle_frames']),
-        divergence_frames=int(values['divergence_frames']), divergence_growth_px=values['divergence_growth_px'],
-        stall_frames=int(values['stall_frames']),
-        goal_fit_tolerance_px=values['goal_fit_tolerance_px'])
+#: the settings classes the node's parameters are declared from
+SETTINGS = (ServoConfig, ServoNodeSettings)
+#: values of config/servo_node.yaml that differ from the declared defaults on purpose, and why
+CONFIG_OVERRIDES = {
+    'velocity_limits': "the simulated PUMA 560's joint speeds (config/scene_puma.yaml)",
+    'position_limits_lower': "the simulated arm's joint limits",
+    'position_limits_upper': "the simulated arm's joint limits",
+}
 
 
 def _fmt(value: float) -> str:
@@ -179,18 +126,10 @@ class ServoNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        self.declare_parameter('joints', DEFAULT_JOINTS, descriptor(
-            'joint names, in the order of the command (as the JointGroupVelocityController); the model must '
-            'have exactly these joints', read_only=True, type=ParameterType.PARAMETER_STRING_ARRAY))
-        self.declare_parameter('markers', [], descriptor(
-            'marker ids to servo on (the paper: 3 on one face); empty = every marker of the goal and model',
-            dynamic_typing=True))
-        self.declare_parameter('model_path', '', descriptor(
-            'MODEL.yaml to load at start-up; empty = wait for /projective_model', read_only=True))
-        for name, (default, text, value_range) in {**PARAMETERS, **NODE_PARAMETERS}.items():
-            read_only = name == 'watchdog_period'
-            self.declare_parameter(name, default, descriptor(text, value_range, read_only=read_only))
-        config = _config_from(self._values({}))     # bad start-up parameters: ServoConfigError, no node
+        self.controller = None
+        self.parameters = NodeParameters(self, SETTINGS, check=self._check_settings, apply=self._apply_settings)
+        config = self.parameters.get(ServoConfig)     # bad start-up parameters: SettingError, no node
+        self.settings = self.parameters.get(ServoNodeSettings)
         self.controller = ServoController(config)
         self._joint_positions: dict = {}
         self._joint_received: dict = {}
@@ -204,7 +143,6 @@ class ServoNode(Node):
         self.published_commands = 0
         self.published_statuses = 0
         self.joint_states_received = 0
-        self.add_on_set_parameters_callback(self._on_set_parameters)
 
         model_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -222,9 +160,9 @@ class ServoNode(Node):
         self.create_service(Trigger, '~/start', self._on_start)
         self.create_service(Trigger, '~/stop', self._on_stop)
         self.create_service(SetBool, '~/pause', self._on_pause)
-        self.create_timer(float(self.get_parameter('watchdog_period').value), self._on_watchdog)
+        self.create_timer(self.settings.watchdog_period, self._on_watchdog)
 
-        path = self.get_parameter('model_path').value
+        path = self.settings.model_path
         if path:
             try:
                 self.controller.set_model(ProjectiveModel.load(path))
@@ -236,27 +174,15 @@ class ServoNode(Node):
                                f'{"adaptive" if config.adaptive_gain else "constant"} gain')
 
     # -- parameters -------------------------------------------------------------------------
-    def _values(self, overrides: dict) -> dict:
-        names = ['joints', 'markers', *PARAMETERS]
-        return {n: overrides[n] if n in overrides else self.get_parameter(n).value for n in names}
+    def _check_settings(self, values: dict) -> None:
+        if self.controller is not None:     # the model and goal must fit the new settings
+            self.controller.check_config(values[ServoConfig])
 
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        changes = {p.name: p.value for p in params}
-        if 'markers' in changes:
-            m = changes['markers']
-            if not isinstance(m, (list, tuple)) or not all(isinstance(v, int) and not isinstance(v, bool)
-                                                             for v in m):
-                return SetParametersResult(successful=False, reason=f'markers: expected a list of integer ids, '
-                                                                    f'got {m!r}')
-        if not set(changes) & {'markers', *PARAMETERS}:     # node settings: ranges checked by the descriptors
-            return SetParametersResult(successful=True)
-        try:
-            config = _config_from(self._values(changes))
-            self.controller.reconfigure(config)
-        except (ProjectiveServoError, TypeError, ValueError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        self.get_logger().info(f'settings changed: {sorted(changes)}')
-        return SetParametersResult(successful=True)
+    def _apply_settings(self, values: dict, changed: dict) -> None:
+        self.settings = values[ServoNodeSettings]
+        if ServoConfig in changed:
+            self.controller.reconfigure(values[ServoConfig])
+        self.get_logger().info(f'settings changed: {sorted(n for names in changed.values() for n in names)}')
 
     # -- inputs -----------------------------------------------------------------------------
     def _on_model(self, msg: String):
@@ -331,7 +257,7 @@ class ServoNode(Node):
         """
         running = out.state == ServoState.RUNNING
         published = False
-        if running or self._was_running or force or self.get_parameter('publish_when_idle').value:
+        if running or self._was_running or force or self.settings.publish_when_idle:
             command = out.command if running else np.zeros(len(out.command))
             self._publish_command(command)
             published = True
@@ -386,6 +312,10 @@ class ServoNode(Node):
         self.status_pub.wait_for_all_acked(Duration(seconds=0.2 * ack_timeout))     # its status, if any
         return True
 
+    def before_shutdown(self) -> None:
+        """run_node's hook, the context still valid: :meth:`stop_for_exit`."""
+        self.stop_for_exit()
+
     def _on_watchdog(self):
         now = time.monotonic()
         _, joints_received = self._measured()
@@ -399,7 +329,7 @@ class ServoNode(Node):
             if reason is not None and not future.done():
                 self._capture = None
                 future.set_result((False, f'capture_goal: {reason} (capture_timeout '
-                                          f'{self.get_parameter("capture_timeout").value} s)'))
+                                          f'{self.settings.capture_timeout} s)'))
 
     # -- services ---------------------------------------------------------------------------
     def _capture_frame(self, features, q):
@@ -416,8 +346,8 @@ class ServoNode(Node):
             response.success, response.message = False, 'capture_goal: a capture is already in progress'
             return response
         future = Future()
-        self._capture = (GoalCapture(int(self.get_parameter('goal_frames').value),
-                                     time.monotonic() + float(self.get_parameter('capture_timeout').value)), future)
+        self._capture = (GoalCapture(self.settings.goal_frames,
+                                     time.monotonic() + self.settings.capture_timeout), future)
         success, message = await future
         response.success, response.message = bool(success), message
         self._log(success, message)
@@ -453,51 +383,8 @@ class ServoNode(Node):
         return response
 
 
-def main(args=None):
-    # rclpy's own SIGINT/SIGTERM handlers would shut the context down before the final zero command
-    # could be published: this node handles both signals itself (module docstring, Shutdown)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    received: list[int] = []
-
-    def on_signal(signum, _frame):
-        received.append(signum)
-        signal.signal(signum, signal.SIG_DFL)       # a second signal ends the process at once
-
-    previous = {}
-    if threading.current_thread() is threading.main_thread():     # (Python handles signals there only)
-        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = None
-    executor = None
-    code = 0
-    try:
-        node = ServoNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        # the watchdog timer wakes the wait every watchdog_period, so a signal is seen within that
-        while not received and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-        if received:
-            node.get_logger().info(f'{signal.Signals(received[0]).name} received: shutting down')
-    except ExternalShutdownException:
-        pass
-    except (ProjectiveServoError, InvalidParameterValueException, InvalidParameterTypeException) as exc:
-        print(f'servo_node: {exc}', file=sys.stderr)
-        code = 1
-    finally:
-        if node is not None:
-            if rclpy.ok():
-                try:
-                    node.stop_for_exit()
-                except Exception as exc:  # noqa: BLE001 - shutting down: best effort, then clean up
-                    print(f'servo_node: final zero command not sent ({exc})', file=sys.stderr)
-            if executor is not None:
-                executor.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            if handler is not None:
-                signal.signal(sig, handler)
-    return code
+def main(args=None) -> int:
+    return run_node(ServoNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':

@@ -15,18 +15,11 @@ uses to choose between candidate blobs. No camera calibration is used.
 """
 from __future__ import annotations
 
-import math
 import time
 from collections import OrderedDict
+from dataclasses import asdict, dataclass
 
 import numpy as np
-import rclpy
-from rcl_interfaces.msg import (
-    ParameterDescriptor,
-    ParameterType,
-    SetParametersResult,
-)
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState, PointCloud2
@@ -34,44 +27,103 @@ from std_msgs.msg import String
 
 from .. import topics
 from ..errors import InputError, ProjectiveServoError
+from ..settings import default_of, setting
 from ..tracking import (
     CENTROIDS,
+    MARKER_GATE_NAMES,
+    TRACKER_SETTING_NAMES,
+    MarkerSpec,
     StereoTracker,
+    TrackerConfig,
     add_pixel_noise,
     draw_detections,
     predict_markers,
     tracker_from_parameters,
 )
 from .conversions import features_to_msg, image_from_msg, image_to_msg
-from .parameters import descriptor
+from .parameters import NodeParameters
+from .running import run_node
 
 NODE_NAME = 'feature_tracker'
 JOINT_HISTORY = 50   # joint readings kept by stamp for the model prediction
 
-#: defaults: the seven markers of config/scene_puma.yaml (ids 0..6)
-DEFAULT_IDS = [0, 1, 2, 3, 4, 5, 6]
-DEFAULT_COLORS = [255, 0, 0, 0, 255, 0, 0, 0, 255, 255, 255, 0, 255, 0, 255, 0, 255, 255, 255, 128, 0]
 
-# name -> (default, description, range or None); MarkerSpec gates shared by all markers
-MARKER_GATES = {
-    'hue_tolerance': (7.0, 'half-width of the accepted hue interval (OpenCV hue, 0..180)', (0.5, 89.0)),
-    'min_saturation': (80, 'lowest HSV saturation (0..255) of a marker pixel', (0, 255)),
-    'min_value': (40, 'lowest HSV value (0..255) of a marker pixel', (0, 255)),
-    'min_area': (8.0, 'smallest accepted blob area, pixels', (0.5, 1e6)),
-    'max_area': (5000.0, 'largest accepted blob area, pixels', (1.0, 1e7)),
-    'min_axis_ratio': (0.7, 'lowest minor/major axis ratio of a blob (1 = disc)', (0.0, 1.0)),
-}
-TRACKER_SETTINGS = {
-    'roi_half_size': (20, 'half side of the search window around a tracked marker, pixels', (2, 1000)),
-    'area_ratio': (0.75, 'a tracked blob must keep its area within [r, 1/r] of its recent area', (0.01, 1.0)),
-    'area_smoothing': (0.5, 'weight of a new area in the recent-area average', (0.01, 1.0)),
-    'max_jump': (40.0, 'largest accepted distance from the predicted position, pixels', (1.0, 1e4)),
-    'reacquire_interval': (1, 'full-frame search for lost markers every this many frames', (1, 1000)),
-    'min_fill': (0.8, 'lowest blob area / area of its moment ellipse', (0.0, 1.0)),
-    'border_margin': (1, 'a blob this close to the image border is clipped: not seen', (0, 100)),
-    'min_roundness': (0.93, 'lowest fraction of boundary pixels on the fitted circle', (0.0, 1.0)),
-    'max_asymmetry': (0.1, 'largest distance centroid - boundary circle centre, pixels', (0.001, 100.0)),
-}
+def _marker(name):
+    return default_of(MarkerSpec, name)
+
+
+def _tracking(name):
+    return default_of(TrackerConfig, name)
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """The tracker node's settings: the markers (the seven of config/scene_puma.yaml by default), the
+    gates every marker's blob must pass (:class:`~projective_servo.tracking.MarkerSpec`), how markers
+    are followed (:class:`~projective_servo.tracking.TrackerConfig`, whose defaults these are) and the
+    node's own."""
+
+    marker_ids: tuple = setting((0, 1, 2, 3, 4, 5, 6), 'marker ids (uint32), in the order of /stereo/features '
+                                'points', range=(0, 2 ** 32 - 1))
+    marker_colors: tuple = setting((255, 0, 0, 0, 255, 0, 0, 0, 255, 255, 255, 0, 255, 0, 255, 0, 255, 255,
+                                    255, 128, 0), 'flat r, g, b (0..255) per marker, in the order of marker_ids',
+                                   range=(0, 255))
+    # MarkerSpec gates, shared by all markers
+    hue_tolerance: float = setting(_marker('hue_tolerance'), 'half-width of the accepted hue interval (OpenCV '
+                                   'hue, 0..180)', range=(0.5, 89.0))
+    min_saturation: int = setting(_marker('min_saturation'), 'lowest HSV saturation (0..255) of a marker pixel',
+                                  range=(0, 255))
+    min_value: int = setting(_marker('min_value'), 'lowest HSV value (0..255) of a marker pixel', range=(0, 255))
+    min_area: float = setting(_marker('min_area'), 'smallest accepted blob area, pixels', range=(0.5, 1e6))
+    max_area: float = setting(_marker('max_area'), 'largest accepted blob area, pixels', range=(1.0, 1e7))
+    min_axis_ratio: float = setting(_marker('min_axis_ratio'), 'lowest minor/major axis ratio of a blob (1 = '
+                                    'disc)', range=(0.0, 1.0))
+    # TrackerConfig
+    roi_half_size: int = setting(_tracking('roi_half_size'), 'half side of the search window around a tracked '
+                                 'marker, pixels', range=(2, 1000))
+    area_ratio: float = setting(_tracking('area_ratio'), 'a tracked blob must keep its area within [r, 1/r] of '
+                                'its recent area', range=(0.01, 1.0))
+    area_smoothing: float = setting(_tracking('area_smoothing'), 'weight of a new area in the recent-area '
+                                    'average', range=(0.01, 1.0))
+    max_jump: float = setting(_tracking('max_jump'), 'largest accepted distance from the predicted position, '
+                              'pixels', range=(1.0, 1e4))
+    reacquire_interval: int = setting(_tracking('reacquire_interval'), 'full-frame search for lost markers every '
+                                      'this many frames', range=(1, 1000))
+    min_fill: float = setting(_tracking('min_fill'), 'lowest blob area / area of its moment ellipse',
+                              range=(0.0, 1.0))
+    border_margin: int = setting(_tracking('border_margin'), 'a blob this close to the image border is clipped: '
+                                 'not seen', range=(0, 100))
+    min_roundness: float = setting(_tracking('min_roundness'), 'lowest fraction of boundary pixels on the fitted '
+                                   'circle', range=(0.0, 1.0))
+    max_asymmetry: float = setting(_tracking('max_asymmetry'), 'largest distance centroid - boundary circle '
+                                   'centre, pixels', range=(0.001, 100.0))
+    centroid: str = setting(_tracking('centroid'), f'sub-pixel centroid: {" or ".join(CENTROIDS)} (moments of the '
+                            'mask / chroma-weighted edges)')
+    # the node
+    pixel_noise_sigma: float = setting(0.0, 'std of Gaussian noise added to published pixel coordinates (noise '
+                                       'studies)', range=(0.0, 100.0))
+    noise_seed: int = setting(0, 'seed of the pixel noise', range=(0, 2 ** 31 - 1), read_only=True)
+    pair_buffer_size: int = setting(10, 'unpaired frames kept per side while waiting for the other image of the '
+                                    'pair', range=(1, 1000))
+    use_model: bool = setting(True, 'predict marker positions from /projective_model and /joint_states')
+    joint_wait: float = setting(0.03, 'wall seconds a pair may wait for the /joint_states reading with its stamp '
+                                '(model prediction); 0 = never wait', range=(0.0, 1.0))
+    frame_id: str = setting('stereo', 'header.frame_id of /stereo/features')
+    image_best_effort: bool = setting(False, 'subscribe the images best-effort (else reliable)', read_only=True)
+
+
+#: the settings classes the node's parameters are declared from
+SETTINGS = (TrackerSettings,)
+#: values of config/tracker_node.yaml that differ from the declared defaults on purpose (none)
+CONFIG_OVERRIDES: dict = {}
+
+#: the settings that make the tracker (a change re-acquires every marker)
+TRACKER_FIELDS = ('marker_ids', 'marker_colors', 'centroid', *MARKER_GATE_NAMES, *TRACKER_SETTING_NAMES)
+
+
+def make_tracker(settings: TrackerSettings) -> StereoTracker:
+    """A fresh tracker from the node's settings; InputError naming what is wrong."""
+    return tracker_from_parameters(asdict(settings))
 
 
 class TrackerNode(Node):
@@ -79,31 +131,8 @@ class TrackerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        self.declare_parameter('marker_ids', DEFAULT_IDS, ParameterDescriptor(
-            description='marker ids (uint32), in the order of /stereo/features points',
-            type=ParameterType.PARAMETER_INTEGER_ARRAY))
-        self.declare_parameter('marker_colors', DEFAULT_COLORS, ParameterDescriptor(
-            description='flat r, g, b (0..255) per marker, in the order of marker_ids',
-            type=ParameterType.PARAMETER_INTEGER_ARRAY))
-        for name, (default, text, rng) in {**MARKER_GATES, **TRACKER_SETTINGS}.items():
-            self.declare_parameter(name, default, descriptor(text, rng))
-        self.declare_parameter('centroid', 'binary', descriptor(
-            f'sub-pixel centroid: {" or ".join(CENTROIDS)} (moments of the mask / chroma-weighted edges)'))
-        self.declare_parameter('pixel_noise_sigma', 0.0, descriptor(
-            'std of Gaussian noise added to published pixel coordinates (noise studies)', (0.0, 100.0)))
-        self.declare_parameter('noise_seed', 0, descriptor('seed of the pixel noise', (0, 2 ** 31 - 1),
-                                                            read_only=True))
-        self.declare_parameter('pair_buffer_size', 10, descriptor(
-            'unpaired frames kept per side while waiting for the other image of the pair', (1, 1000)))
-        self.declare_parameter('use_model', True, descriptor(
-            'predict marker positions from /projective_model and /joint_states'))
-        self.declare_parameter('joint_wait', 0.03, descriptor(
-            'wall seconds a pair may wait for the /joint_states reading with its stamp (model prediction); '
-            '0 = never wait', (0.0, 1.0)))
-        self.declare_parameter('frame_id', 'stereo', descriptor('header.frame_id of /stereo/features'))
-        self.declare_parameter('image_best_effort', False, descriptor(
-            'subscribe the images best-effort (else reliable)', read_only=True))
-
+        self.parameters = NodeParameters(self, SETTINGS, check=self._check, apply=self._apply)
+        self.settings = self.parameters.get(TrackerSettings)
         self.dropped_unpaired = 0
         self.bad_inputs = 0
         self.pairs = 0
@@ -114,18 +143,12 @@ class TrackerNode(Node):
         # with the pair's stamp when there is one (a drive publishes both per frame), else the latest
         self._joint_history: OrderedDict = OrderedDict()
         self._waiting = None                     # (stamp ns, since, left, right): pair held for its reading
-        self._rng = np.random.default_rng(self.get_parameter('noise_seed').value)
-        self.tracker = self._build(self._values({}))
-        self._noise_sigma = float(self.get_parameter('pixel_noise_sigma').value)
-        self._buffer_size = int(self.get_parameter('pair_buffer_size').value)
-        self._use_model = bool(self.get_parameter('use_model').value)
-        self._joint_wait = float(self.get_parameter('joint_wait').value)
+        self._rng = np.random.default_rng(self.settings.noise_seed)
+        self.tracker = make_tracker(self.settings)
         self.create_timer(0.01, lambda: self._flush_waiting(now=time.monotonic()))
-        self.add_on_set_parameters_callback(self._validate)
-        self.add_post_set_parameters_callback(self._apply)
 
         image_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT
-                               if self.get_parameter('image_best_effort').value else ReliabilityPolicy.RELIABLE)
+                               if self.settings.image_best_effort else ReliabilityPolicy.RELIABLE)
         # /joint_states first: an executor serves ready subscriptions in creation order, so the reading
         # published with a frame is taken before the frame's images
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states, 10)
@@ -139,35 +162,15 @@ class TrackerNode(Node):
         self.get_logger().info(f'tracking {len(self.tracker.markers)} markers {self.tracker.ids.tolist()}')
 
     # -- parameters -------------------------------------------------------------------------
-    def _values(self, overrides: dict) -> dict:
-        names = ['marker_ids', 'marker_colors', 'centroid', *MARKER_GATES, *TRACKER_SETTINGS]
-        return {n: overrides[n] if n in overrides else self.get_parameter(n).value for n in names}
-
     @staticmethod
-    def _build(values: dict) -> StereoTracker:
-        """A fresh tracker from parameter values; InputError naming what is wrong."""
-        return tracker_from_parameters(values)
+    def _check(values: dict) -> None:
+        make_tracker(values[TrackerSettings])       # e.g. two markers' hue intervals overlap
 
-    def _validate(self, params) -> SetParametersResult:
-        changes = {p.name: p.value for p in params}
-        try:
-            self._build(self._values(changes))
-        except (InputError, TypeError, ValueError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        sigma = changes.get('pixel_noise_sigma', 0.0)
-        if not (isinstance(sigma, float) and math.isfinite(sigma) and sigma >= 0):
-            return SetParametersResult(successful=False, reason=f'pixel_noise_sigma {sigma!r} must be >= 0')
-        return SetParametersResult(successful=True)
-
-    def _apply(self, params):
-        names = {p.name for p in params}
-        if names & {'marker_ids', 'marker_colors', 'centroid', *MARKER_GATES, *TRACKER_SETTINGS}:
-            self.tracker = self._build(self._values({}))
+    def _apply(self, values: dict, changed: dict) -> None:
+        self.settings = values[TrackerSettings]
+        if changed[TrackerSettings] & set(TRACKER_FIELDS):
+            self.tracker = make_tracker(self.settings)
             self.get_logger().info('tracker settings changed: markers re-acquired from the next frame')
-        self._noise_sigma = float(self.get_parameter('pixel_noise_sigma').value)
-        self._buffer_size = int(self.get_parameter('pair_buffer_size').value)
-        self._use_model = bool(self.get_parameter('use_model').value)
-        self._joint_wait = float(self.get_parameter('joint_wait').value)
 
     # -- inputs -----------------------------------------------------------------------------
     def _on_model(self, msg: String):
@@ -206,7 +209,7 @@ class TrackerNode(Node):
         stamp (at most 0.2 s ahead), else the latest reading.
         """
         model = self._model
-        if model is None or not self._use_model:
+        if model is None or not self.settings.use_model:
             return None, None
         positions = self._joint_history.get(stamp_ns)
         if positions is None:
@@ -237,7 +240,7 @@ class TrackerNode(Node):
             if mine.pop(key, None) is not None:
                 self.dropped_unpaired += 1  # a second frame with the same stamp on one side
             mine[key] = msg
-            while len(mine) > self._buffer_size:
+            while len(mine) > self.settings.pair_buffer_size:
                 mine.popitem(last=False)
                 self.dropped_unpaired += 1
             return
@@ -259,7 +262,7 @@ class TrackerNode(Node):
 
     def _waits_for_joints(self, key: int) -> bool:
         """Hold a pair whose joint reading (same stamp) has not arrived yet, for the model prediction."""
-        return (self._model is not None and self._use_model and self._joint_wait > 0
+        return (self._model is not None and self.settings.use_model and self.settings.joint_wait > 0
                 and key not in self._joint_history and bool(self._joint_history)
                 and next(reversed(self._joint_history)) < key)
 
@@ -270,7 +273,7 @@ class TrackerNode(Node):
         stamp, since, left, right = self._waiting
         if key is not None and key < stamp:
             return
-        if now is not None and key is None and now - since < self._joint_wait:
+        if now is not None and key is None and now - since < self.settings.joint_wait:
             return
         self._waiting = None
         self._process(left, right)
@@ -288,8 +291,8 @@ class TrackerNode(Node):
                 left_msg.header.stamp.sec * 1_000_000_000 + left_msg.header.stamp.nanosec)
             stamp = left_msg.header.stamp
             features = self.tracker.update(left, right, stamp.sec + stamp.nanosec * 1e-9, pred_left, pred_right)
-            published = add_pixel_noise(features, self._noise_sigma, self._rng)
-            self.features_pub.publish(features_to_msg(published, self.get_parameter('frame_id').value, stamp))
+            published = add_pixel_noise(features, self.settings.pixel_noise_sigma, self._rng)
+            self.features_pub.publish(features_to_msg(published, self.settings.frame_id, stamp))
             self.pairs += 1
             if self.debug_pub.get_subscription_count() > 0:
                 self.debug_pub.publish(self.debug_image(left, right, features, stamp))
@@ -310,24 +313,11 @@ class TrackerNode(Node):
         canvas = np.zeros((h, a.shape[1] + b.shape[1], 3), np.uint8)
         canvas[:a.shape[0], :a.shape[1]] = a
         canvas[:b.shape[0], a.shape[1]:] = b
-        return image_to_msg(canvas, stamp, self.get_parameter('frame_id').value)
+        return image_to_msg(canvas, stamp, self.settings.frame_id)
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TrackerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ProjectiveServoError as exc:  # a configuration the tracker cannot work with
-        rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {exc}')
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    return run_node(TrackerNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':

@@ -26,9 +26,11 @@ from std_srvs.srv import SetBool, Trigger
 from projective_servo.features import StereoFeatures
 from projective_servo.model import ProjectiveModel
 from projective_servo.nodes.conversions import features_to_msg, sec_to_stamp
-from projective_servo.nodes.servo_node import NODE_PARAMETERS, PARAMETERS, ServoNode
+from projective_servo.nodes.running import EXIT_CONFIGURATION
+from projective_servo.nodes.servo_node import SETTINGS, ServoNode
 from projective_servo.resources import config_file
 from projective_servo.servo import ServoController, ServoState
+from projective_servo.settings import settings_of
 from projective_servo.testing import spin_until
 from sim_bridge.testing.truth import cramer_rao_bound, true_model
 
@@ -203,7 +205,7 @@ def assert_halted_with_zeros(rig, state, n_commands_before_halt):
 def test_declared_parameters_match_the_config_file(make_rig):
     rig = make_rig(with_model=False)
     params = yaml.safe_load(config_file('servo_node.yaml').read_text())['servo']['ros__parameters']
-    declared = {'joints', 'markers', 'model_path', *PARAMETERS, *NODE_PARAMETERS}
+    declared = {s.name for schema in SETTINGS for s in settings_of(schema)}
     assert set(params) == declared
     for name in declared:
         d = rig.servo.describe_parameter(name)
@@ -580,8 +582,9 @@ def test_executable_refuses_bad_parameters(ros_domain, tmp_path):
         code = proc.proc.wait(30)
     finally:
         proc.stop()
-    assert code == 1
-    assert 'singularity_halt_threshold' in proc.output()
+    assert code == EXIT_CONFIGURATION       # one log line naming the parameter, no traceback
+    assert 'servo: cannot start: singularity_halt_threshold' in proc.output()
+    assert 'Traceback' not in proc.output()
 
 
 def test_with_the_simulator_node_in_synchronous_ideal_features_mode(ros_context, model):

@@ -18,14 +18,17 @@ from projective_servo.nodes.conversions import (
     image_to_msg,
     sec_to_stamp,
 )
-from projective_servo.nodes.tracker_node import (
-    MARKER_GATES,
-    TRACKER_SETTINGS,
-    TrackerNode,
-)
+from projective_servo.nodes.tracker_node import TrackerNode, TrackerSettings, make_tracker
 from projective_servo.resources import config_file
+from projective_servo.settings import default_of, settings_of
 from projective_servo.testing import spin_until
-from projective_servo.tracking import MARKER_GATE_NAMES, TRACKER_SETTING_NAMES
+from projective_servo.tracking import (
+    MARKER_GATE_NAMES,
+    TRACKER_SETTING_NAMES,
+    MarkerSpec,
+    TrackerConfig,
+    markers_from_arrays,
+)
 from sim_bridge.testing.images import draw_spheres
 
 SHAPE = (240, 320)
@@ -71,12 +74,27 @@ def image(centres, t, frame='left'):
 
 
 def test_declared_parameters_match_config_and_core():
+    """Every MarkerSpec gate and TrackerConfig field is a node setting whose default is the core's."""
     params = yaml.safe_load(config_file('tracker_node.yaml').read_text())['feature_tracker']['ros__parameters']
-    assert set(MARKER_GATES) == set(MARKER_GATE_NAMES)
-    assert set(TRACKER_SETTINGS) | {'centroid'} == set(TRACKER_SETTING_NAMES)
-    defaults = {**{k: v[0] for k, v in {**MARKER_GATES, **TRACKER_SETTINGS}.items()}}
-    for name, default in defaults.items():
-        assert params[name] == default, name  # the YAML spells out every default
+    declared = {s.name: s.default for s in settings_of(TrackerSettings)}
+    for name in MARKER_GATE_NAMES:
+        assert declared[name] == default_of(MarkerSpec, name), name
+    for name in TRACKER_SETTING_NAMES:
+        assert declared[name] == default_of(TrackerConfig, name), name
+    assert set(params) == set(declared)
+    for name, default in declared.items():
+        assert params[name] == (list(default) if isinstance(default, tuple) else default), name
+
+
+def test_default_markers_are_accepted_by_the_python_api_too():
+    """The default hue tolerance (7, the benchmarked one) keeps the default colours apart; 8 would
+    merge red and orange, 15.1 apart on OpenCV's hue scale: the Python API and the node agree."""
+    defaults = TrackerSettings()
+    markers = markers_from_arrays(defaults.marker_ids, defaults.marker_colors)
+    assert [m.hue_tolerance for m in markers] == [7.0] * 7
+    assert len(make_tracker(defaults).markers) == 7
+    with pytest.raises(ValueError, match='closer than the two hue tolerances'):
+        markers_from_arrays(defaults.marker_ids, defaults.marker_colors, hue_tolerance=8.0)
 
 
 def test_defaults_and_yaml_declared(harness):

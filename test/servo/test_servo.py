@@ -155,7 +155,7 @@ def test_goal_with_too_few_markers_is_refused(model):
 # -- the law and convergence -----------------------------------------------------------------
 def test_first_command_is_the_damped_law(model):
     rng = np.random.default_rng(1)
-    ctl = controller(model, rng)
+    ctl = controller(model, rng, velocity_limits=None)     # the law alone, not scaled to the default limits
     ctl.start()
     out = ctl.step(frame(model, Q_START, rng), Q_START, 0.0)
     J = model.image_jacobian(Q_START)
