@@ -18,7 +18,8 @@ first frames) only identical stamps pair. A pair carries the mean of its two sta
 
 Stamps are integer nanoseconds; a frame older than the last one of its side is dropped
 (out of order), unless it is so much older that the clock jumped back (a looped bag, a restarted
-simulator): then the pending frames are dropped and pairing starts afresh. Nothing here knows ROS: the tracker node feeds it messages as ``item``.
+simulator): then the pending frames are dropped and pairing starts afresh. Nothing here knows
+ROS: the tracker node feeds it messages as ``item``.
 """
 from __future__ import annotations
 
