@@ -54,7 +54,7 @@ def _to_8bit(img16: np.ndarray) -> np.ndarray:
     """uint16 -> uint8 by the frame's bit depth (values up to 2**b - 1 map onto 0..255)."""
     top = int(img16.max())
     bits = max(8, top.bit_length())
-    return (img16 >> (bits - 8)).astype(np.uint8)
+    return np.right_shift(img16, bits - 8).astype(np.uint8)
 
 
 def decode_raw(encoding: str, height: int, width: int, step: int, data, is_bigendian: bool = False) -> np.ndarray:
@@ -108,7 +108,7 @@ def decode_compressed(fmt: str, data) -> np.ndarray:
     if img is None:
         raise InputError(f'compressed image ({fmt!r}, {buf.size} bytes) could not be decoded')
     if img.dtype == np.uint16:
-        img = _to_8bit(img) if img.ndim == 2 else (img >> 8).astype(np.uint8)
+        img = _to_8bit(img) if img.ndim == 2 else np.right_shift(img, 8).astype(np.uint8)
     if img.dtype != np.uint8:
         raise InputError(f'compressed image ({fmt!r}) decodes to {img.dtype}, expected 8 or 16 bits')
     if img.ndim == 3 and img.shape[2] not in (3, 4):

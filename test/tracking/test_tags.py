@@ -1,0 +1,127 @@
+"""Fiducial tags (projective_servo.tags) on images rendered with known corners (tag_images.py)."""
+import numpy as np
+import pytest
+
+from projective_servo.errors import InputError
+from projective_servo.features import StereoFeatures, pack_points, unpack_points
+from projective_servo.tags import TAG_FAMILIES, StereoTagTracker, TagDetector, feature_ids, refine_corners, tag_image
+
+from .tag_images import draw_tags, random_corners
+
+SHAPE = (576, 768)
+
+
+def test_feature_ids_are_four_per_tag():
+    np.testing.assert_array_equal(feature_ids([0, 5]), [0, 1, 2, 3, 20, 21, 22, 23])
+    assert feature_ids([7]).dtype == np.uint32
+
+
+def test_corners_are_sub_tenth_pixel_and_keep_their_ids_in_any_pose():
+    """40 poses: 40-140 px tags (5-17 px modules), any rotation, perspective, noise 1 grey level."""
+    rng = np.random.default_rng(11)
+    detector = TagDetector('apriltag_36h11', [3])
+    errors, seen = [], 0
+    for _ in range(40):
+        truth = random_corners(rng)
+        found = detector.detect(draw_tags(SHAPE, [(3, truth)], rng=rng))
+        if np.isfinite(found).all():
+            seen += 1
+            # row c is corner c of the printed tag wherever it lies in the image: a swap costs pixels
+            errors.extend(np.linalg.norm(found - truth, axis=1))
+    errors = np.array(errors)
+    assert seen == 40
+    assert np.median(errors) < 0.1, np.median(errors)
+    assert np.percentile(errors, 99) < 0.5 and errors.max() < 1.0, (np.percentile(errors, 99), errors.max())
+
+
+def test_several_tags_together_and_foreign_or_duplicate_tags():
+    rng = np.random.default_rng(5)
+    a = random_corners(rng, centre_box=((120, 120), (200, 200)))
+    b = random_corners(rng, centre_box=((560, 120), (640, 200)))
+    c = random_corners(rng, centre_box=((120, 400), (200, 460)))
+    d = random_corners(rng, centre_box=((560, 400), (640, 460)))
+    detector = TagDetector('apriltag_36h11', [17, 0, 5])
+    np.testing.assert_array_equal(detector.ids, feature_ids([17, 0, 5]))
+    image = draw_tags(SHAPE, [(0, a), (5, b), (9, c)], rng=rng)          # 17 absent, 9 not ours
+    found = detector.detect(image)
+    assert np.isnan(found[:4]).all()
+    np.testing.assert_allclose(found[4:8], a, atol=0.3)
+    np.testing.assert_allclose(found[8:12], b, atol=0.3)
+    # the same id twice in one image is ambiguous: not reported
+    twice = detector.detect(draw_tags(SHAPE, [(0, a), (0, d), (5, b)], rng=rng))
+    assert np.isnan(twice[4:8]).all() and np.isfinite(twice[8:12]).all()
+
+
+def test_no_tag_or_too_little_contrast_gives_nan_rows():
+    detector = TagDetector('apriltag_36h11', [1])
+    assert np.isnan(detector.detect(np.full(SHAPE, 128, np.uint8))).all()
+    rng = np.random.default_rng(2)
+    corners = random_corners(rng)
+    faint = (draw_tags(SHAPE, [(1, corners)], noise=0, rng=rng).astype(float) * 0.06 + 120).astype(np.uint8)
+    assert np.isnan(detector.detect(faint)).all()              # 15 grey levels < min_contrast 20
+    assert np.isfinite(TagDetector('apriltag_36h11', [1], min_contrast=5).detect(faint)).all()
+
+
+@pytest.mark.parametrize('family', ['aruco_4x4_50', 'aruco_original', 'apriltag_25h9'])
+def test_other_families(family):
+    rng = np.random.default_rng(8)
+    truth = random_corners(rng, size_range=(90, 110))
+    found = TagDetector(family, [2]).detect(draw_tags(SHAPE, [(2, truth)], family=family, rng=rng))
+    assert np.linalg.norm(found - truth, axis=1).max() < 0.3
+
+
+def test_refine_corners_from_a_pixel_off_and_its_refusals():
+    rng = np.random.default_rng(4)
+    truth = random_corners(rng, size_range=(80, 100))
+    image = draw_tags(SHAPE, [(6, truth)], rng=rng)
+    start = truth + rng.uniform(-1, 1, truth.shape)
+    refined = refine_corners(image, start, modules=8)
+    assert np.linalg.norm(refined - truth, axis=1).max() < 0.15
+    assert refine_corners(np.full(SHAPE, 128, np.uint8), truth, modules=8) is None
+
+
+def test_stereo_tag_tracker_gives_features_that_survive_the_wire_format():
+    rng = np.random.default_rng(9)
+    left_truth, right_truth = random_corners(rng), random_corners(rng)
+    tracker = StereoTagTracker('apriltag_36h11', [4, 2])
+    left = np.repeat(draw_tags(SHAPE, [(2, left_truth)], rng=rng)[..., None], 3, axis=2)   # RGB input
+    right = draw_tags(SHAPE, [(2, right_truth), (4, random_corners(rng, centre_box=((80, 80), (90, 90))))],
+                      rng=rng)
+    frame = tracker.update(left, right, stamp=12.5)
+    assert isinstance(frame, StereoFeatures) and frame.stamp == 12.5
+    np.testing.assert_array_equal(frame.ids, [16, 17, 18, 19, 8, 9, 10, 11])
+    assert np.isnan(frame.left[:4]).all() and np.isfinite(frame.right).all()
+    np.testing.assert_allclose(frame.left[4:], left_truth, atol=0.3)
+    back = unpack_points(*_wire(frame), stamp=frame.stamp)
+    np.testing.assert_array_equal(back.ids, frame.ids)
+    np.testing.assert_array_equal(back.right, frame.right)
+
+
+def _wire(frame):
+    from projective_servo.features import FIELDS, POINT_STEP
+
+    class Field:
+        def __init__(self, name, datatype, offset):
+            self.name, self.datatype, self.offset, self.count = name, datatype, offset, 1
+    return [Field(*f) for f in FIELDS], POINT_STEP, len(frame.ids), 1, pack_points(frame)
+
+
+def test_tag_image_is_the_printed_tag():
+    img = tag_image('apriltag_36h11', 0, module_px=10, quiet_modules=1)
+    assert img.shape == (100, 100) and img.dtype == np.uint8
+    assert (img[:10] == 255).all() and (img[10:20, 10:90] == 0).all()     # quiet zone, then the black border
+    with pytest.raises(InputError, match='not in apriltag_36h11'):
+        tag_image('apriltag_36h11', 587)
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'family': 'qr'}, 'unknown tag family'), ({'tag_ids': []}, 'empty'), ({'tag_ids': [1, 1]}, 'duplicates'),
+    ({'tag_ids': [5000]}, 'not in'), ({'min_contrast': 0}, 'min_contrast')])
+def test_bad_settings_are_named(kwargs, match):
+    with pytest.raises(InputError, match=match):
+        TagDetector(**kwargs)
+
+
+def test_families_listed_exist():
+    for family in TAG_FAMILIES:
+        TagDetector(family, [0])
