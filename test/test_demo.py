@@ -58,7 +58,8 @@ def test_demo_calibrates_teaches_and_converges(ros_domain, tmp_path, mode, sigma
     assert servo['error_final_px'] < servo['error_initial_px'] / 20
     np.testing.assert_allclose(servo['q_final'], summary['q_final'], atol=1e-3)
     stamp_latency, frame_latency = servo['latency_stamp_to_command_ms'], servo['latency_frame_to_command_ms']
-    assert stamp_latency['clock'] == 'simulated (/clock)' and 0 < stamp_latency['median'] < 1000
+    # measured, in ms of the simulated clock: a units check, not a speed figure (that is bench_servo_latency's)
+    assert stamp_latency['clock'] == 'simulated (/clock)' and 0 < stamp_latency['median'] < 10_000
     assert 0 <= frame_latency['median'] <= stamp_latency['median']
     assert {'fig2_features.png', 'fig4_joints.png', 'fig5_error.png', 'calibration_residuals.png',
             'latency.png'} <= set(analysis['figures'])

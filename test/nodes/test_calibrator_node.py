@@ -192,7 +192,9 @@ def test_failed_acquisition_keeps_the_previous_model(ros_context, tmp_path):
 
 def test_a_joint_that_does_not_follow_fails_the_acquisition_by_name(ros_context, tmp_path):
     scene = puma_scene('paper')
-    node = _node(ros_context, scene, tmp_path, return_to_zero=False, pose_timeout=1.0)
+    # the pose timeout (5 s: the other poses take well under 1 s, even on a loaded machine) before the
+    # 'stopped short' rule (move_duration + 1 s), which would take the view where the arm stopped
+    node = _node(ros_context, scene, tmp_path, return_to_zero=False, pose_timeout=5.0, move_duration=20.0)
     arm = ArmDouble(scene, 0.3, np.random.default_rng(0), stuck=2, context=ros_context)
     probe = Node('probe', context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)

@@ -121,17 +121,25 @@ TIMING_OFFSETS = np.array([0.0, 0.05, 0.15, 0.2, 0.35, 0.4, 0.55, 0.7, 0.75, 0.9
 
 
 @pytest.mark.parametrize('rate', [0.5, 2.0])
-def test_original_timing_times_rate(ros_context, tmp_path, rate):
-    """Messages spread over 1.0 s of log time arrive spread over 1.0 / rate s, each gap scaled by
-    1 / rate (tolerances for a loaded 2-core machine)."""
+def test_original_timing_times_rate(ros_context, tmp_path, monkeypatch, rate):
+    """Each message is due at its log-time offset divided by ``rate`` after the first one, and the
+    bag time announced meanwhile maps back to the log time. The waits are recorded, not slept (so
+    nothing depends on how busy the machine is); that a wait really waits is the next test."""
     bag = tmp_path / 'timed'
     with BagWriter(bag) as w:
         w.add_topic('/chatter', 'std_msgs/msg/String', [qos_profile()])
         for k, dt in enumerate(TIMING_OFFSETS):
             w.write('/chatter', serialize_message(String(data=f't{k}')), T0 + round(dt * 1e9))
+    waits = []
+
+    def record_wait(self, wall_target, bag_at):
+        waits.append((wall_target, bag_at(wall_target)))
+        return not self._stop.is_set()
+
+    monkeypatch.setattr(PlayerNode, '_sleep_until', record_wait)
     node = Node('timing_listener', context=ros_context)
     arrivals = []
-    node.create_subscription(String, '/chatter', lambda m: arrivals.append((time.monotonic(), m.data)), RELIABLE)
+    node.create_subscription(String, '/chatter', lambda m: arrivals.append(m.data), RELIABLE)
     player = PlayerNode(context=ros_context, parameter_overrides=[
         Parameter('bag', value=str(bag)), Parameter('rate', value=rate),
         Parameter('wait_for_subscribers', value=True)])
@@ -139,21 +147,35 @@ def test_original_timing_times_rate(ros_context, tmp_path, rate):
     ex.add_node(player)
     ex.add_node(node)
     try:
-        assert spin_until(ex, lambda: len(arrivals) == len(TIMING_OFFSETS), 15 + 2 / rate), arrivals
+        assert spin_until(ex, lambda: len(arrivals) == len(TIMING_OFFSETS), 60.0), arrivals
     finally:
         player.stop()
         ex.shutdown()
         player.destroy_node()
         node.destroy_node()
-    assert [d for _t, d in arrivals] == [f't{k}' for k in range(len(TIMING_OFFSETS))]
-    got = np.array([t for t, _d in arrivals])
-    got -= got[0]
-    expected = TIMING_OFFSETS / rate
-    assert 0.7 * expected[-1] <= got[-1] <= 1.3 * expected[-1], (got, expected)
-    slope = np.polyfit(expected, got, 1)[0]  # arrival time against the scaled log time
-    assert 0.7 <= slope <= 1.3, (slope, got, expected)
-    ratios = np.diff(got) / np.diff(expected)
-    assert 0.7 <= np.median(ratios) <= 1.3, (ratios, got, expected)
+    assert arrivals == [f't{k}' for k in range(len(TIMING_OFFSETS))]
+    targets = np.array([t for t, _bag in waits])
+    np.testing.assert_allclose(targets - targets[0], TIMING_OFFSETS / rate, atol=1e-9)
+    bag_ns = np.array([bag - T0 for _t, bag in waits])                 # to the nanosecond (float rounding)
+    np.testing.assert_allclose(bag_ns, np.round(TIMING_OFFSETS * 1e9), atol=2)
+
+
+def test_a_wait_lasts_until_its_target_and_ends_on_stop(ros_context, tmp_path):
+    """The player's wait never returns before its target (a lower bound: no rate is measured), and
+    returns False at once when the player is stopped."""
+    _make_bag(tmp_path / 'replay')
+    player = PlayerNode(context=ros_context, parameter_overrides=[
+        Parameter('bag', value=str(tmp_path / 'replay')), Parameter('wait_for_subscribers', value=True),
+        Parameter('wait_timeout', value=0.0)])
+    try:
+        target = time.monotonic() + 0.2
+        assert player._sleep_until(target, lambda wall: T0)
+        assert time.monotonic() >= target
+        player._stop.set()
+        assert not player._sleep_until(time.monotonic() + 600.0, lambda wall: T0)
+    finally:
+        player.stop()
+        player.destroy_node()
 
 
 def test_playback_topic_selection():

@@ -121,7 +121,10 @@ def stop_with(proc, camera, sig) -> int:
         camera.frame()
         spin_until(camera.executor, lambda: False, 0.02)
     assert proc.proc.poll() is not None, f'the servo did not exit on {sig.name}:\n{proc.output()}'
-    spin_until(camera.executor, lambda: False, 0.3)        # anything still in flight
+    # what was still in flight: the zero command and the idle status (acknowledged before the exit), waited
+    # for as a condition, not for a fixed time
+    spin_until(camera.executor, lambda: bool(camera.statuses) and camera.statuses[-1]['state'] == 'idle', 30.0)
+    spin_until(camera.executor, lambda: False, 0.3)
     return proc.proc.returncode
 
 

@@ -1,8 +1,14 @@
-"""The simulator node's wall-clock behaviour: real-time pacing, dynamic real_time_factor, and no idle
-polling while the synchronous handshake waits (tolerant bounds: a loaded 2-core machine)."""
+"""The simulator node's pacing, on a clock the test controls: real-time factor, catch-up after a
+stall, the synchronous handshake's timeout and its timer period (no idle polling).
+
+The node reads wall time through ``sim_bridge.sim_node.time.monotonic``; the tests replace it with a
+clock they advance and call the frame timer's callback themselves, so every assertion is on counts
+of frames at given instants, whatever the load of the machine. Only the synchronous answer goes
+through DDS (waited on as a condition, with a generous timeout).
+"""
 from __future__ import annotations
 
-import time
+import types
 
 import pytest
 from rclpy.executors import SingleThreadedExecutor
@@ -11,110 +17,127 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float64MultiArray
 
+from projective_servo.testing import spin_until
+from sim_bridge import sim_node as sim_node_module
 from sim_bridge.sim_node import VELOCITY_TOPIC, StereoArmSimNode
 
 QUIET = [Parameter('parallel_render', value=False), Parameter('publish_images', value=False),
          Parameter('publish_ground_truth', value=False)]
+T0 = 1000.0
 
 
-def _frame_times(ex, sim, n, timeout):
-    """Wall times (monotonic) at which the next ``n`` frames were published."""
-    times, seen = [], sim.frames_published
-    deadline = time.monotonic() + timeout
-    while len(times) < n and time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.05)
-        if sim.frames_published != seen:
-            now = time.monotonic()
-            times.extend([now] * (sim.frames_published - seen))
-            seen = sim.frames_published
-    assert len(times) >= n, f'{len(times)} of {n} frames within {timeout} s'
-    return times[:n]
+class Clock:
+    """A monotonic clock that moves only when the test says so."""
+
+    def __init__(self, now: float = T0):
+        self.now = now
+
+    def monotonic(self) -> float:
+        return self.now
 
 
-def test_real_time_factor_paces_frames_and_can_be_changed(ros_context):
+@pytest.fixture
+def clock(monkeypatch):
+    c = Clock()
+    monkeypatch.setattr(sim_node_module, 'time', types.SimpleNamespace(monotonic=c.monotonic))
+    return c
+
+
+def _frames_over(sim, clock, seconds, tick):
+    """Call the frame timer every ``tick`` s of the test clock for ``seconds``; frames published meanwhile.
+
+    The ticks sit half a tick off the start; where the frame instants fall in the window depends on
+    the phase the node is in, so a window of ``n`` frame periods holds ``n`` frames give or take one."""
+    before = sim.frames_published
+    start = clock.now
+    for k in range(round(seconds / tick)):
+        clock.now = start + (k + 0.5) * tick
+        sim._on_timer()
+    clock.now = start + seconds
+    return sim.frames_published - before
+
+
+def test_real_time_factor_paces_frames_and_can_be_changed(ros_context, clock):
     sim = StereoArmSimNode(context=ros_context, parameter_overrides=[*QUIET])  # the YAML default: rtf 1
-    ex = SingleThreadedExecutor(context=ros_context)
-    ex.add_node(sim)
     try:
         assert sim.get_parameter('real_time_factor').value == 1.0
-        rate = sim.world.camera_rate
-        _frame_times(ex, sim, 12, 10.0)  # past any start-up catch-up (at most 0.5 s of frames)
-        n = 20
-        t = _frame_times(ex, sim, n + 1, 10.0)
-        assert 0.8 * n / rate <= t[-1] - t[0] <= 1.8 * n / rate, t[-1] - t[0]
+        period = sim.world.frame_period
+        tick = period / 5
+        assert sim._timer_period == pytest.approx(tick)      # checks five times per frame interval
+        assert abs(_frames_over(sim, clock, 1.0, tick) - round(1.0 / period)) <= 1
+        assert abs(_frames_over(sim, clock, 2.0, tick) - round(2.0 / period)) <= 1
+        # twice real time, at once; the world still advances one frame period per frame
         sim_time = sim.world.time
-        # twice real time, at once
         assert sim.set_parameters([Parameter('real_time_factor', value=2.0)])[0].successful
-        _frame_times(ex, sim, 2, 5.0)
-        t = _frame_times(ex, sim, n + 1, 10.0)
-        assert 0.8 * n / rate / 2 <= t[-1] - t[0] <= 1.8 * n / rate / 2, t[-1] - t[0]
-        assert sim.world.time == pytest.approx(sim_time + (n + 3) / rate)  # still one frame period per frame
+        n = _frames_over(sim, clock, 1.0, tick / 2)
+        assert abs(n - round(2.0 / period)) <= 1
+        assert sim.world.time == pytest.approx(sim_time + n * period)
         # invalid values are rejected and change nothing
         for bad in (-1.0, float('nan'), float('inf'), 'fast', 1000.0):
             result = sim.set_parameters([Parameter('real_time_factor', value=bad)])[0]
             assert not result.successful, bad
         assert sim.get_parameter('real_time_factor').value == 2.0 and sim._rtf == 2.0
-        t = _frame_times(ex, sim, n + 1, 10.0)
-        assert 0.8 * n / rate / 2 <= t[-1] - t[0] <= 1.8 * n / rate / 2, t[-1] - t[0]
-        # 0: as fast as possible (no rendering, no ground truth here: far faster than real time)
+        assert abs(_frames_over(sim, clock, 1.0, tick / 2) - round(2.0 / period)) <= 1
+        # 0: as fast as possible, one frame per timer tick whatever the clock says
         assert sim.set_parameters([Parameter('real_time_factor', value=0.0)])[0].successful
-        t = _frame_times(ex, sim, 2 * n + 1, 10.0)
-        assert t[-1] - t[0] < 0.5 * (2 * n) / rate, t[-1] - t[0]
-        # and back to real time
+        before = sim.frames_published
+        for _ in range(40):
+            sim._on_timer()
+        assert sim.frames_published == before + 40
+        # back to real time after a stall: at most half a second of frames is caught up, then paced
         assert sim.set_parameters([Parameter('real_time_factor', value=1.0)])[0].successful
-        _frame_times(ex, sim, 12, 10.0)
-        t = _frame_times(ex, sim, n // 2 + 1, 10.0)
-        assert 0.8 * (n // 2) / rate <= t[-1] - t[0] <= 1.8 * (n // 2) / rate, t[-1] - t[0]
+        clock.now += 5.0
+        burst = 0
+        while True:
+            n = sim.frames_published
+            sim._on_timer()
+            if sim.frames_published == n:
+                break
+            burst += 1
+        assert round(0.5 / period) <= burst <= round(0.5 / period) + 2, burst  # the due one + 0.5 s of them
+        assert abs(_frames_over(sim, clock, 1.0, tick) - round(1.0 / period)) <= 1
     finally:
-        ex.shutdown()
         sim.destroy_node()
 
 
-def test_synchronous_wait_does_not_poll(ros_context):
-    """rtf 0, synchronous: while no answer comes the timer ticks at a tenth of sync_timeout (not
-    every 2 ms); the timeout still releases the next frame on time, and answers release it at once."""
+def test_synchronous_wait_does_not_poll(ros_context, clock):
+    """rtf 0, synchronous: the timer ticks at a tenth of sync_timeout (not every 2 ms); without an
+    answer the next frame comes when sync_timeout has passed, an answer releases it at once."""
     sim = StereoArmSimNode(context=ros_context, parameter_overrides=[
         *QUIET, Parameter('real_time_factor', value=0.0), Parameter('mode', value='ideal_features'),
         Parameter('synchronous', value=True), Parameter('sync_timeout', value=0.5)])
-    ticks = []
-    on_timer = sim._on_timer
-
-    def counting():
-        ticks.append(time.monotonic())
-        on_timer()
-    sim._on_timer = counting
-    sim._make_timer(0.0)  # the timer now calls the counting wrapper
     consumer = Node('sync_consumer', context=ros_context)
     answer = consumer.create_publisher(Float64MultiArray, VELOCITY_TOPIC, 10)
     frames = []
     consumer.create_subscription(PointCloud2, '/stereo/features', frames.append, 10)
     ex = SingleThreadedExecutor(context=ros_context)
-    ex.add_node(sim)
-    ex.add_node(consumer)
+    ex.add_node(consumer)   # the simulator is not spun: the test calls its timer callback itself
     try:
-        deadline = time.monotonic() + 15.0
-        while sim.frames_published < 1 and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.05)
-        assert sim.frames_published == 1 and sim._awaiting  # started, waiting for the answer
-        # nobody answers: the next frame comes after sync_timeout, and meanwhile few timer ticks
-        ticks.clear()
-        t0 = time.monotonic()
-        t = _frame_times(ex, sim, 1, 5.0)
-        waited = t[0] - t0
-        assert 0.4 <= waited <= 1.5, waited
-        assert sim.sync_timeouts == 1
-        assert len(ticks) <= 25 * waited + 3, (len(ticks), waited)  # 2 ms polling: ~500/s
-        # an answer releases the next frame at once (from the subscription callback, no tick needed)
-        ticks.clear()
-        deadline = time.monotonic() + 5.0
-        while len(frames) < 2 and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.05)
-        before = sim.frames_published
+        assert sim._timer_period == pytest.approx(0.05)
+        assert sim._timer.timer_period_ns == 50_000_000
+        # start only once the consumers are connected, and half a second later
+        assert spin_until(ex, sim._consumers_present, 30.0), 'the consumer was not discovered'
+        sim._on_timer()
+        clock.now += 0.4
+        sim._on_timer()
+        assert sim.frames_published == 0
+        clock.now += 0.2
+        sim._on_timer()
+        assert sim.frames_published == 1 and sim._awaiting == {VELOCITY_TOPIC}
+        # nobody answers: nothing until sync_timeout has passed, then the next frame
+        for dt in (0.1, 0.2, 0.15):                          # up to 0.45 s after the frame
+            clock.now += dt
+            sim._on_timer()
+            assert sim.frames_published == 1 and sim.sync_timeouts == 0
+        clock.now += 0.1                                     # 0.55 s after it
+        sim._on_timer()
+        assert sim.frames_published == 2 and sim.sync_timeouts == 1
+        # an answer releases the next frame from the subscription callback (the clock stands still)
+        ex.add_node(sim)
+        assert spin_until(ex, lambda: len(frames) >= 2, 30.0), len(frames)
         answer.publish(Float64MultiArray(data=[0.0] * 6))
-        t0 = time.monotonic()
-        t = _frame_times(ex, sim, 1, 5.0)
-        assert t[0] - t0 < 0.3 and sim.sync_timeouts == 1
-        assert sim.frames_published == before + 1
+        assert spin_until(ex, lambda: sim.frames_published == 3, 30.0), sim.frames_published
+        assert sim.sync_timeouts == 1
         # a changed sync_timeout re-times the timer
         assert sim.set_parameters([Parameter('sync_timeout', value=0.05)])[0].successful
         assert sim._timer_period == pytest.approx(0.005)
