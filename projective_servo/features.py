@@ -46,7 +46,7 @@ class StereoFeatures:
     stamp : float
         Stamp of the image pair, seconds (``sec + nanosec * 1e-9``).
     ids : ndarray, shape (N,), uint32
-        Marker ids, in the configured marker order.
+        Marker ids, in the configured marker order; distinct (a frame naming an id twice is refused).
     left, right : ndarray, shape (N, 2)
         Pixel coordinates (u, v) in each image; a row of NaN where the marker is not seen.
     """
@@ -64,6 +64,10 @@ class StereoFeatures:
             raise InputError(f'features: {len(ids)} ids but {len(left)} left and {len(right)} right points')
         if np.isinf(left).any() or np.isinf(right).any():
             raise InputError('features: infinite pixel coordinates (use NaN for unseen markers)')
+        unique, counts = np.unique(ids, return_counts=True)
+        if (counts > 1).any():
+            raise InputError(f'features: marker id(s) {unique[counts > 1].tolist()} appear more than once in '
+                             'one frame (which copy is the marker?)')
         object.__setattr__(self, 'ids', ids)
         object.__setattr__(self, 'left', left)
         object.__setattr__(self, 'right', right)

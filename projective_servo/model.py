@@ -14,9 +14,16 @@ MODEL.yaml layout::
     P_left: [[...4], [...4], [...4]]
     P_right: [[...4], [...4], [...4]]
     generators: [[[...4] x 4], ...]          # one 4x4 per joint
-    points: [[x, y, z, w] or null, ...]      # one per marker, null if never reconstructed
-    marker_ids: [0, 1, ...]                  # optional, default 0..N-1
     quality: {...}                           # free-form figures
+    marker_count: N                          # optional: how many points follow
+    points: [[x, y, z, w] or null, ...]      # one per marker, null if never reconstructed
+    marker_ids: [0, 1, ...]                  # optional, default 0..N-1 (required with marker_count)
+    checksum: sha256:...                     # optional, last line: SHA-256 of the text before it
+
+The model writes ``marker_count`` before the points and ``marker_ids`` after them, so a file cut
+anywhere (even at a line break inside ``points``) is an error, never a smaller model; the
+``checksum`` line makes damage or an edit in place an error too (delete the line to accept a
+hand edit). Files without these keys (older files) are read as before.
 
 Examples
 --------
@@ -25,6 +32,7 @@ Examples
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,6 +51,11 @@ __all__ = ['FORMAT', 'JointSpec', 'ProjectiveModel']
 FORMAT = 'projective_servo/model/v1'
 #: relative tolerance on G^3 = -G (revolute) and G^2 = 0 (prismatic) when a model is built or loaded
 GENERATOR_RTOL = 1e-6
+#: the largest |zero_reference| accepted (rad or m): beyond it q - q0 loses every digit of a joint reading
+JOINT_VALUE_LIMIT = 1e6
+#: a camera matrix whose smallest singular value is below this fraction of its largest has rank < 3
+CAMERA_RANK_RTOL = 1e-9
+_CHECKSUM_KEY = 'checksum: sha256:'
 
 
 @dataclass(frozen=True)
@@ -57,6 +70,30 @@ class JointSpec:
             raise ModelFileError(f'joint name must be a non-empty string, got {self.name!r}')
         if self.type not in JOINT_TYPES:
             raise ModelFileError(f'joint {self.name!r}: type must be one of {JOINT_TYPES}, got {self.type!r}')
+
+
+def _numbers_only(value, name) -> None:
+    """Nested lists of numbers (None allowed where ``value`` says so): YAML ``true`` is no number."""
+    if isinstance(value, bool):
+        raise ModelFileError(f'{name}: {value!r} is not a number')
+    if isinstance(value, (list, tuple)):
+        for k, v in enumerate(value):
+            _numbers_only(v, f'{name}[{k}]')
+    elif value is not None and not isinstance(value, (int, float, np.number, np.ndarray)):
+        raise ModelFileError(f'{name}: {value!r} is not a number')
+
+
+def _camera(value, name) -> np.ndarray:
+    P = _matrix(value, (3, 4), name)
+    s = np.linalg.svd(P, compute_uv=False)
+    if s[0] == 0 or s[2] < CAMERA_RANK_RTOL * s[0]:
+        raise ModelFileError(f'{name}: a camera matrix must have rank 3, its singular values are {s.tolist()}')
+    return P
+
+
+def _centre(P: np.ndarray) -> np.ndarray:
+    """The camera centre: the unit null vector of P (3x4)."""
+    return np.linalg.svd(P)[2][-1]
 
 
 def _matrix(value, shape, name) -> np.ndarray:
@@ -107,11 +144,21 @@ class ProjectiveModel:
         if len(set(names)) != n:
             raise ModelFileError(f'joints: duplicate joint names in {names}')
         self.zero_reference = _matrix(self.zero_reference, (n,), 'zero_reference')
-        self.P_left = _matrix(self.P_left, (3, 4), 'P_left')
-        self.P_right = _matrix(self.P_right, (3, 4), 'P_right')
+        if np.abs(self.zero_reference).max() > JOINT_VALUE_LIMIT:
+            raise ModelFileError(f'zero_reference: {self.zero_reference.tolist()} has a value beyond '
+                                 f'{JOINT_VALUE_LIMIT:g} (rad or m): not a joint reading')
+        self.P_left = _camera(self.P_left, 'P_left')
+        self.P_right = _camera(self.P_right, 'P_right')
+        centres = np.stack([_centre(self.P_left), _centre(self.P_right)])
+        if np.linalg.svd(centres, compute_uv=False)[1] < CAMERA_RANK_RTOL:
+            raise ModelFileError('P_left, P_right: the two cameras have the same centre (no stereo baseline)')
         self.generators = _matrix(self.generators, (n, 4, 4), 'generators')
         for k, (G, joint) in enumerate(zip(self.generators, self.joints)):
+            with np.errstate(over='ignore', invalid='ignore'):
+                finite = np.isfinite(G @ G @ G).all()
             try:
+                if not finite:
+                    raise InputError(f'entries up to {np.abs(G).max():.3g} overflow G^3: not a generator')
                 check_generator(G, joint.type, rtol=GENERATOR_RTOL)
             except InputError as exc:
                 raise ModelFileError(f'generators[{k}] (joint {joint.name!r}, {joint.type}): {exc}') from None
@@ -204,13 +251,16 @@ class ProjectiveModel:
             'P_left': self.P_left.tolist(),
             'P_right': self.P_right.tolist(),
             'generators': self.generators.tolist(),
+            'quality': _plain(self.quality),
+            'marker_count': int(len(self.points)),
             'points': [None if not np.isfinite(p).all() else p.tolist() for p in self.points],
             'marker_ids': self.marker_ids.tolist(),
-            'quality': _plain(self.quality),
         }
 
     def to_yaml(self) -> str:
-        return yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None, width=120)
+        """The MODEL.yaml text, ending with its ``checksum`` line."""
+        text = yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None, width=120)
+        return text + _CHECKSUM_KEY + hashlib.sha256(text.encode()).hexdigest() + '\n'
 
     @classmethod
     def from_dict(cls, data) -> ProjectiveModel:
@@ -221,6 +271,7 @@ class ProjectiveModel:
         for key in ('joints', 'zero_reference', 'P_left', 'P_right', 'generators', 'points'):
             if key not in data or data[key] is None:
                 raise ModelFileError(f'{key}: missing')
+            _numbers_only(data[key], key) if key != 'joints' else None
         joints = data['joints']
         if not isinstance(joints, list) or not all(isinstance(j, dict) for j in joints):
             raise ModelFileError('joints: expected a list of {name, type} mappings')
@@ -241,17 +292,25 @@ class ProjectiveModel:
         quality = data.get('quality') or {}
         if not isinstance(quality, dict):
             raise ModelFileError('quality: expected a mapping')
+        count = data.get('marker_count')
+        if count is not None and (not isinstance(count, int) or isinstance(count, bool) or count != len(rows)):
+            raise ModelFileError(f'points: {len(rows)} points but marker_count says {count!r} (file cut or edited?)')
+        if count is not None and data.get('marker_ids') is None:
+            raise ModelFileError('marker_ids: missing (the file has a marker_count, so it was cut or edited)')
         return cls(joints=[JointSpec(**j) for j in joints], zero_reference=data['zero_reference'],
                    P_left=data['P_left'], P_right=data['P_right'], generators=data['generators'],
                    points=rows, marker_ids=data.get('marker_ids'), quality=quality)
 
     @classmethod
     def from_yaml(cls, text: str) -> ProjectiveModel:
+        """Parse MODEL.yaml text; its ``checksum`` line, when there, must match (see the module doc)."""
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise ModelFileError(f'model: not valid YAML ({exc})') from None
-        return cls.from_dict(data)
+        model = cls.from_dict(data)  # the most specific error first, then the checksum
+        _check_integrity(text, data)
+        return model
 
     @classmethod
     def load(cls, path) -> ProjectiveModel:
@@ -260,6 +319,19 @@ class ProjectiveModel:
     def save(self, path) -> Path:
         """Write the model atomically (temporary file, fsync, rename): a failure leaves the old file."""
         return write_atomic(path, self.to_yaml())
+
+
+def _check_integrity(text: str, data: dict) -> None:
+    """A ``checksum`` key must be the last line and hold the SHA-256 of the text before it."""
+    if 'checksum' not in data:
+        return
+    body, sep, last = text.rstrip('\n').rpartition('\n')
+    if not last.startswith(_CHECKSUM_KEY):
+        raise ModelFileError('checksum: must be the last line, as "checksum: sha256:<hex>"')
+    expected = last[len(_CHECKSUM_KEY):].strip()
+    if hashlib.sha256((body + sep).encode()).hexdigest() != expected:
+        raise ModelFileError('checksum mismatch: the file was damaged or edited in place '
+                             '(delete the checksum line to accept a hand edit)')
 
 
 def _plain(value):

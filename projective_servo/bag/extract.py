@@ -377,6 +377,9 @@ def acquisition_observations(run: RunData, model=None, min_frames: int = 1, fram
         No features or joint states, no acquisition phase, or no pose with features.
     """
     from ..observations import Observations
+    if frames_per_pose is not None and (isinstance(frames_per_pose, bool) or int(frames_per_pose) != frames_per_pose
+                                        or frames_per_pose < 1):
+        raise InputError(f'frames_per_pose must be a whole number >= 1, got {frames_per_pose!r}')
     if run.features is None:
         raise BagError(f'{run.path}: no feature frames on {TOPICS["features"]}: cannot rebuild observations')
     if run.joints is None:

@@ -25,6 +25,7 @@ import io
 import logging
 import os
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -176,6 +177,8 @@ class BagInfo:
         Messages per topic that metadata.yaml (or a file's statistics) lists but that cannot be read.
     recording : str
         Non-empty while a recorder still writes the bag (see :func:`recording_holder`).
+    crc_problems : list of str
+        Files whose data-section CRC does not match (after :meth:`BagReader.verify`).
     """
 
     path: Path
@@ -192,6 +195,7 @@ class BagInfo:
     damage: list = field(default_factory=list)
     missing: dict = field(default_factory=dict)
     recording: str = ''
+    crc_problems: list = field(default_factory=list)
 
     @property
     def duration_s(self) -> float:
@@ -199,11 +203,12 @@ class BagInfo:
 
     @property
     def state(self) -> str:
-        """``recording``, ``damaged`` (unreadable chunks), ``partial`` (messages missing against the
-        metadata), ``unfinished`` (a killed recording: no summary or metadata.yaml) or ``finished``."""
+        """``recording``, ``damaged`` (unreadable chunks, a data CRC mismatch), ``partial`` (messages
+        missing against the metadata), ``unfinished`` (a killed recording: no summary or
+        metadata.yaml) or ``finished``."""
         if self.recording:
             return 'recording'
-        if self.damage:
+        if self.damage or self.crc_problems:
             return 'damaged'
         if self.missing:
             return 'partial'
@@ -443,6 +448,7 @@ class _File:
         self.summary = _read_summary(path)
         self.problems: list[str] = []
         self.damage: list[ChunkDamage] = []
+        self.crc_problem = ''
         self.verified = False
         self.complete = self.summary is not None and self.summary.statistics is not None
         if self.complete:
@@ -524,7 +530,35 @@ class _File:
                             readable[rec.channel_id] = readable.get(rec.channel_id, 0) + 1
             self.readable = readable
             self.verified = True
+            self.crc_problem = self._check_data_crc()
+            if self.crc_problem:
+                self.problems.append(self.crc_problem + '; `projective-servo bag repair` rewrites the file')
         return self.damage
+
+    def _check_data_crc(self) -> str:
+        """'' if the data section's CRC (in its DataEnd record) matches, else what is wrong."""
+        size = self.path.stat().st_size
+        with open(self.path, 'rb') as fh:
+            fh.seek(size - 8 - 29)  # footer: opcode, length, summary start, summary offset start, summary crc
+            footer = fh.read(29)
+            summary_start = struct.unpack_from('<Q', footer, 9)[0]
+            data_end = summary_start - 13  # DataEnd: opcode, length, data section crc
+            fh.seek(max(data_end, 0))
+            head = fh.read(13)
+            if data_end < 8 or len(head) < 13 or head[0] != _OP_DATA_END:
+                return f'{self.path.name}: its data-end record is not where the footer says'
+            expected = struct.unpack_from('<I', head, 9)[0]
+            if not expected:
+                return ''  # written without data CRCs
+            fh.seek(0)
+            crc, left = 0, data_end
+            while left:
+                block = fh.read(min(left, 1 << 20))
+                crc, left = zlib.crc32(block, crc), left - len(block)
+        if crc == expected:
+            return ''
+        intact = ' (every chunk is intact: message indexes or metadata records are damaged)' if not self.damage else ''
+        return f'{self.path.name}: the data section CRC does not match{intact}'
 
     @property
     def readable_by_topic(self) -> dict[str, int]:
@@ -655,6 +689,7 @@ class BagReader:
                     topic = f.channels[cid].topic if cid in f.channels else str(cid)
                     expected[topic] = max(expected.get(topic, 0), n)
         info.damage = [d for f in self._files for d in f.damage]
+        info.crc_problems = [f.crc_problem for f in self._files if f.crc_problem]
         info.missing = {t: n - readable.get(t, 0) for t, n in sorted(expected.items()) if n > readable.get(t, 0)}
         info.problems[:] = [p for p in info.problems if not p.startswith('messages missing')]
         for f in self._files:

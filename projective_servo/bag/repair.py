@@ -147,7 +147,7 @@ def repair_bag(path, keep_backup: bool = True, force_metadata: bool = False) -> 
     reader = BagReader(path)
     report = RepairReport(bag_dir, messages_lost=sum(reader.verify().missing.values()))
     for f in reader._files:
-        if not f.complete or f.damage:
+        if not f.complete or f.damage or f.crc_problem:
             _rewrite(f, keep_backup, report)
     (bag_dir / LOCK_NAME).unlink(missing_ok=True)  # a dead recorder's (checked above: not held)
     if metadata is None or report.repaired_files or force_metadata:

@@ -5,7 +5,8 @@ A bag is a directory ``NAME/`` holding ``NAME_0.mcap`` and, once the bag is clos
 ``ros2msg`` schema per message type (the full definition with its dependencies, see
 :mod:`.msgdefs`), one channel per topic with message encoding ``cdr`` and the metadata
 ``offered_qos_profiles`` (a YAML list of complete QoS profiles) and ``topic_type_hash`` (RIHS01),
-zstd-compressed chunks with message indexes, and at the end a ``rosbag2`` metadata record holding
+zstd-compressed chunks with message indexes and CRCs (each chunk's and the whole data section's),
+and at the end a ``rosbag2`` metadata record holding
 the serialized bag metadata, then the summary section (schemas, channels, statistics, chunk and
 metadata indexes). The records are written by the ``mcap`` package's writer.
 
@@ -296,7 +297,7 @@ class BagWriter:
             self._lock.release()
             raise
         self._mcap = Writer(self._file, chunk_size=int(chunk_size),  # type: ignore[arg-type]  # file-like
-                            compression=kinds[compression], enable_crcs=True)
+                            compression=kinds[compression], enable_crcs=True, enable_data_crcs=True)
         self._mcap.start(profile=Profile.ROS2, library=f'projective_servo bag writer ({self._library()})')
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .checks import nonnegative_int, output_file, positive_int
+
 HELP = 'estimate the projective model from observations (OBS.json) or a recorded acquisition (bag)'
 
 __all__ = ['HELP', 'add_arguments', 'run']
@@ -26,9 +28,9 @@ def add_arguments(parser) -> None:
     parser.add_argument('--out', type=Path, required=True, metavar='MODEL.yaml', help='model file to write')
     parser.add_argument('--save-observations', type=Path, default=None, metavar='OBS.json',
                         help='also write the observations used (useful with --bag)')
-    parser.add_argument('--frames-per-pose', type=int, default=None,
-                        help='with --bag: average only the first N frames of each pose')
-    parser.add_argument('--seed', type=int, default=0, help='seed of the random generator')
+    parser.add_argument('--frames-per-pose', type=positive_int, default=None,
+                        help='with --bag: average only the first N frames of each pose (N >= 1)')
+    parser.add_argument('--seed', type=nonnegative_int, default=0, help='seed of the random generator (>= 0)')
     parser.add_argument('--quiet', action='store_true', help='no progress messages')
 
 
@@ -51,6 +53,9 @@ def run(args) -> int:
     from ..observations import Observations
 
     say = (lambda _m: None) if args.quiet else (lambda m: print(f'calibrate: {m}'))
+    output_file(args.out, '--out')  # before the work, not after it
+    if args.save_observations is not None:
+        output_file(args.save_observations, '--save-observations')
     if args.observations is not None:
         obs = Observations.load(args.observations)
     else:

@@ -7,10 +7,15 @@ Everything lands in one run folder: node logs, MODEL.yaml, the MCAP bag, demo.js
 """
 from __future__ import annotations
 
+import _thread
 import json
 import os
+import threading
 import time
 from pathlib import Path
+
+from ..errors import ProjectiveServoError
+from .checks import nonnegative_float, output_folder, positive_float
 
 HELP = 'run the simulated end-to-end demo (calibrate, teach a goal, servo) and analyse it'
 
@@ -22,12 +27,13 @@ def add_arguments(parser):
                         help="task name in the scene (default: 'bent_paper' if the scene has it, else the first)")
     parser.add_argument('--ideal-features', action='store_true',
                         help='the simulator publishes analytic features (no rendering, no tracker)')
-    parser.add_argument('--noise', type=float, default=0.0, help='pixel noise sigma added to the features')
+    parser.add_argument('--noise', type=nonnegative_float, default=0.0,
+                        help='pixel noise sigma added to the features (px, >= 0)')
     parser.add_argument('--no-record', action='store_true', help='do not record a bag')
     parser.add_argument('--no-analyze', action='store_true', help='do not analyse the bag afterwards')
-    parser.add_argument('--servo-timeout', type=float, default=120.0, help='seconds allowed for servoing')
-    parser.add_argument('--input-timeout', type=float, default=0.3,
-                        help="the servo's staleness timeout on features and joint states (s)")
+    parser.add_argument('--servo-timeout', type=positive_float, default=120.0, help='seconds allowed for servoing')
+    parser.add_argument('--input-timeout', type=positive_float, default=0.3,
+                        help="the servo's staleness timeout on features and joint states (s, > 0)")
 
 
 def _task(scene_path, task_name):
@@ -43,13 +49,62 @@ def _task(scene_path, task_name):
         return list(world.joint_names), start, goal, name
 
 
+class _Watchdog:
+    """Interrupts the demo at once when one of the launcher's node processes exits.
+
+    A thread polls the processes every ``period`` s; on the first that is gone it records it and
+    raises KeyboardInterrupt in the main thread (which drives the nodes), so that a node that died
+    at start-up or half-way is reported then, not after a whole acquisition against it.
+    """
+
+    def __init__(self, launcher, period: float = 0.2):
+        self.launcher, self.period, self.dead = launcher, period, None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._watch, name='demo-watchdog', daemon=True)
+
+    def _watch(self):
+        while not self._stop.wait(self.period):
+            gone = [p for p in list(self.launcher.processes) if not p.alive()]
+            if gone:
+                self.dead = gone[0]
+                _thread.interrupt_main()
+                return
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        return False
+
+
+def _drive(launcher, q_start, q_goal, joints, servo_timeout):
+    from ..nodes.demo_driver import run_demo
+    dog = _Watchdog(launcher)
+    try:
+        with dog:
+            time.sleep(2.0)
+            launcher.check_alive()
+            outcome = run_demo(q_start, q_goal, joints, servo_timeout=servo_timeout)
+            launcher.check_alive()
+            return outcome
+    except (KeyboardInterrupt, RuntimeError) as exc:
+        if isinstance(exc, KeyboardInterrupt) and dog.dead is None:
+            raise
+        try:
+            launcher.check_alive()
+        except RuntimeError as died:
+            raise ProjectiveServoError(f'a node died, the demo is stopped: {died}') from None
+        raise
+
+
 def run(args) -> int:
     from ..launching import Launcher, NodeSpec
     from ..resources import config_file
 
-    out = args.out or Path('runs') / time.strftime('demo-%Y%m%d-%H%M%S')
-    out = out.resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder((args.out or Path('runs') / time.strftime('demo-%Y%m%d-%H%M%S')).resolve(), '--out')
     joints, q_start, q_goal, task = _task(args.scene, args.task)
     env = {}
     if 'FASTRTPS_DEFAULT_PROFILES_FILE' not in os.environ:
@@ -58,7 +113,6 @@ def run(args) -> int:
     os.environ.setdefault('ROS_LOG_DIR', str(out / 'ros_log'))
     print(f'demo: task {task!r}, joints {joints}; run folder {out}')
 
-    from ..nodes.demo_driver import run_demo
     sim_params = {'mode': 'ideal_features' if args.ideal_features else 'images',
                   'pixel_noise_sigma': float(args.noise) if args.ideal_features else 0.0,
                   'start_task': task}
@@ -75,10 +129,7 @@ def run(args) -> int:
         # five nodes share two cores here: allow three frame periods (20 Hz) of input silence before the
         # staleness halt instead of the servo's default 0.1 s, which a busy machine exceeds now and then
         launcher.start(NodeSpec('servo_node', {'joints': joints, 'input_timeout': args.input_timeout}))
-        time.sleep(2.0)
-        launcher.check_alive()
-        outcome = run_demo(q_start, q_goal, joints, servo_timeout=args.servo_timeout)
-        launcher.check_alive()
+        outcome = _drive(launcher, q_start, q_goal, joints, args.servo_timeout)
     summary = {'task': task, 'joints': joints, 'q_start': list(map(float, q_start)), **outcome.__dict__,
                'joint_error_deg': outcome.joint_error_deg}
     (out / 'demo.json').write_text(json.dumps(summary, indent=2))

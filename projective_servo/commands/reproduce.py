@@ -18,6 +18,8 @@ import sys
 import time
 from pathlib import Path
 
+from .checks import output_folder
+
 HELP = 'reproduce the paper\'s servo study offline and compare with calibrated IBVS and Broyden'
 
 PROTOCOL_CHOICES = ('paper', 'multi')
@@ -87,6 +89,10 @@ def _scene_tasks(world, args):
     for value in [*(args.task or ()), *([args.zero_task] if args.zero_task else [])]:
         if value not in names:
             raise InputError(f'--task/--zero-task: no task {value!r} in scene {world.scene.name!r}; tasks: {names}')
+    too_many = [m for m in args.markers if m > len(world.scene.markers)]
+    if too_many:
+        raise InputError(f'--markers: {too_many} exceed the {len(world.scene.markers)} markers of scene '
+                         f'{world.scene.name!r}')
     return named_tasks(world, args.task) if args.task else default_named_tasks(world)
 
 
@@ -119,7 +125,7 @@ def run(args) -> int:
     unknown = [m for m in methods if m not in known]
     if unknown:
         raise InputError(f'--methods: unknown {unknown}; expected some of {list(known)}')
-    out = (args.out or Path('runs') / time.strftime('reproduce-%Y%m%d-%H%M%S')).resolve()
+    out = output_folder((args.out or Path('runs') / time.strftime('reproduce-%Y%m%d-%H%M%S')).resolve(), '--out')
     settings = StudySettings(max_frames=args.max_frames, zero_task=args.zero_task, gain=args.gain)
     cases = _cases(args, methods, settings)
     t0 = time.perf_counter()
