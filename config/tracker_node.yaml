@@ -28,6 +28,14 @@ feature_tracker:
     area_smoothing: 0.5
     reacquire_interval: 1
     centroid: binary
+    # fiducial tags instead of coloured markers (detector: tags): features 4 tag + corner, corners 0..3
+    detector: blobs                # blobs | tags
+    tag_family: apriltag_36h11     # apriltag_36h11, apriltag_25h9, apriltag_16h5, aruco_original, aruco_4x4_50, ...
+    tag_ids: [0]                   # the tags to track, in the order of their features
+    tag_min_contrast: 20.0         # grey levels between a tag's black border and its white margin
+    # inputs
+    image_transport: raw           # raw: sensor_msgs/Image; compressed: CompressedImage on <topic>/compressed
+    max_pair_skew: 0.0             # s, largest |right - left stamp| of a pair; 0 = half the measured frame period
     # measurements
     pixel_noise_sigma: 0.0
     noise_seed: 0

@@ -30,7 +30,8 @@ from .errors import InputError
 from .features import StereoFeatures
 from .images import to_gray
 
-__all__ = ['TAG_FAMILIES', 'TagDetector', 'StereoTagTracker', 'feature_ids', 'refine_corners', 'tag_image']
+__all__ = ['DEFAULT_FAMILY', 'DEFAULT_MIN_CONTRAST', 'TAG_FAMILIES', 'TagDetector', 'StereoTagTracker', 'feature_ids',
+           'refine_corners', 'tag_image']
 
 #: family name (parameter value) -> cv2.aruco predefined dictionary
 TAG_FAMILIES = {
@@ -44,6 +45,9 @@ TAG_FAMILIES = {
     'aruco_7x7_1000': cv2.aruco.DICT_7X7_1000,
 }
 CORNERS = 4
+DEFAULT_FAMILY = 'apriltag_36h11'
+#: least grey-level difference between a tag's black border and its white quiet zone
+DEFAULT_MIN_CONTRAST = 20.0
 
 
 def _dictionary(family: str):
@@ -140,7 +144,7 @@ def _side_lines(gray: np.ndarray, corners: np.ndarray, half: float, min_contrast
     return _fit_lines(edge, keep)
 
 
-def refine_corners(gray: np.ndarray, corners: np.ndarray, modules: int, min_contrast: float = 20.0):
+def refine_corners(gray: np.ndarray, corners: np.ndarray, modules: int, min_contrast: float = DEFAULT_MIN_CONTRAST):
     """Corners of a tag's black square (4, 2), refined from straight lines fitted to its four sides.
 
     Two passes: the first from the detector's corners with profiles reaching 0.45 module to either
@@ -195,7 +199,8 @@ class TagDetector:
         See :func:`refine_corners`.
     """
 
-    def __init__(self, family: str = 'apriltag_36h11', tag_ids: Sequence[int] = (0,), min_contrast: float = 20.0):
+    def __init__(self, family: str = DEFAULT_FAMILY, tag_ids: Sequence[int] = (0,),
+                 min_contrast: float = DEFAULT_MIN_CONTRAST):
         self.family = family
         dictionary = _dictionary(family)
         tags = [int(t) for t in tag_ids]
@@ -245,7 +250,8 @@ class StereoTagTracker:
 
     markers = None                                      # no per-marker colours (debug drawing in white)
 
-    def __init__(self, family: str = 'apriltag_36h11', tag_ids: Sequence[int] = (0,), min_contrast: float = 20.0):
+    def __init__(self, family: str = DEFAULT_FAMILY, tag_ids: Sequence[int] = (0,),
+                 min_contrast: float = DEFAULT_MIN_CONTRAST):
         self.detector = TagDetector(family, tag_ids, min_contrast)
         self.ids = self.detector.ids
 

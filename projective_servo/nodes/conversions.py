@@ -8,6 +8,7 @@ from std_msgs.msg import Header
 
 from ..errors import InputError
 from ..features import FIELDS, POINT_STEP, StereoFeatures, pack_points, unpack_points
+from ..images import decode_compressed, decode_raw
 
 __all__ = ['stamp_to_sec', 'sec_to_stamp', 'features_to_msg', 'features_from_msg',
            'image_to_msg', 'image_from_msg']
@@ -61,22 +62,8 @@ def image_to_msg(rgb: np.ndarray, stamp: Time, frame_id: str) -> Image:
 
 
 def image_from_msg(msg) -> np.ndarray:
-    """sensor_msgs/Image rgb8/bgr8/mono8 -> (H, W, 3) uint8 RGB view; InputError naming the problem."""
-    enc = msg.encoding.lower()
-    channels = {'rgb8': 3, 'bgr8': 3, 'mono8': 1, 'rgba8': 4, 'bgra8': 4}.get(enc)
-    if channels is None:
-        raise InputError(f'unsupported image encoding {msg.encoding!r} (rgb8, bgr8, rgba8, bgra8, mono8)')
-    h, w, step = int(msg.height), int(msg.width), int(msg.step)
-    if h == 0 or w == 0:
-        raise InputError('empty image (width or height is 0)')
-    if step < w * channels:
-        raise InputError(f'image step {step} < width {w} x {channels} channels')
-    data = np.frombuffer(msg.data, dtype=np.uint8)
-    if data.size != h * step:
-        raise InputError(f'image data has {data.size} bytes, expected height {h} x step {step} = {h * step}')
-    img = data.reshape(h, step)[:, :w * channels].reshape(h, w, channels)
-    if enc == 'mono8':
-        return np.repeat(img, 3, axis=2)
-    if enc.startswith('bgr'):
-        return img[:, :, 2::-1]
-    return img[:, :, :3]
+    """sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8, mono16) or sensor_msgs/CompressedImage (JPEG,
+    PNG) -> (H, W, 3) uint8 RGB (:mod:`projective_servo.images`); InputError naming the problem."""
+    if hasattr(msg, 'format'):
+        return decode_compressed(msg.format, msg.data)
+    return decode_raw(msg.encoding, msg.height, msg.width, msg.step, msg.data, bool(msg.is_bigendian))

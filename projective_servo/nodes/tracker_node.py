@@ -1,11 +1,21 @@
-"""Node ``feature_tracker`` (executable ``tracker_node``): coloured markers in both images.
+"""Node ``feature_tracker`` (executable ``tracker_node``): coloured markers or fiducial tags in both images.
 
-Subscribes ``/stereo/left/image_raw`` and ``/stereo/right/image_raw`` (sensor_msgs/Image), pairs
-frames by identical stamp (a bounded buffer per side; frames that cannot be paired are dropped and
-counted), measures the markers with :class:`projective_servo.tracking.StereoTracker` and publishes
+Subscribes ``/stereo/left/image_raw`` and ``/stereo/right/image_raw``: sensor_msgs/Image (rgb8,
+bgr8, rgba8, bgra8, mono8, mono16) with ``image_transport: raw``, or sensor_msgs/CompressedImage
+(JPEG, PNG) on ``.../image_raw/compressed`` with ``image_transport: compressed``; other topic
+names by remapping (``--ros-args -r /stereo/left/image_raw:=/cam_left/image_raw``). Left and right
+frames are paired by nearest stamp within ``max_pair_skew`` (:class:`projective_servo.pairing.StereoPairer`:
+frames without a partner are dropped and counted), measured with
+:class:`projective_servo.tracking.StereoTracker` (``detector: blobs``, coloured markers) or
+:class:`projective_servo.tags.StereoTagTracker` (``detector: tags``: 4 corners per tag, ids
+``4 tag + corner``), and published as
 
 * ``/stereo/features`` (sensor_msgs/PointCloud2, the layout of :mod:`projective_servo.features`),
-  stamped with the images' stamp, one point per configured marker, NaN where not seen;
+  stamped with the mean of the pair's two stamps, one point per configured marker, NaN where not seen;
+* ``~/status`` (diagnostic_msgs/DiagnosticStatus) after every pair and every refused input: pairs,
+  dropped frames per cause and side, the pair's skew, the skew in force and the measured frame
+  period, markers seen; level ERROR with the reason while inputs are refused (a bad encoding is
+  also logged, once per distinct reason);
 * ``~/debug_image`` (sensor_msgs/Image rgb8): left and right side by side with the detections and
   their ids drawn (only built while someone subscribes).
 
@@ -20,20 +30,23 @@ from collections import OrderedDict
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import Image, JointState, PointCloud2
+from sensor_msgs.msg import CompressedImage, Image, JointState, PointCloud2
 from std_msgs.msg import String
 
-from .. import topics
+from .. import tags, topics
 from ..errors import InputError, ProjectiveServoError
+from ..images import TRANSPORTS
+from ..pairing import StereoPairer
 from ..settings import default_of, setting
 from ..tracking import (
     CENTROIDS,
     MARKER_GATE_NAMES,
     TRACKER_SETTING_NAMES,
     MarkerSpec,
-    StereoTracker,
     TrackerConfig,
     add_pixel_noise,
     draw_detections,
@@ -46,6 +59,7 @@ from .running import run_node
 
 NODE_NAME = 'feature_tracker'
 JOINT_HISTORY = 50   # joint readings kept by stamp for the model prediction
+DETECTORS = ('blobs', 'tags')
 
 
 def _marker(name):
@@ -99,12 +113,26 @@ class TrackerSettings:
                                    'centre, pixels', range=(0.001, 100.0))
     centroid: str = setting(_tracking('centroid'), f'sub-pixel centroid: {" or ".join(CENTROIDS)} (moments of the '
                             'mask / chroma-weighted edges)')
+    # fiducial tags (detector: tags)
+    detector: str = setting('blobs', 'what the markers are: blobs (coloured markers, marker_ids and marker_colors) '
+                            'or tags (square fiducials, tag_family and tag_ids: features 4 tag + corner)')
+    tag_family: str = setting(tags.DEFAULT_FAMILY, f'tag family: {", ".join(tags.TAG_FAMILIES)}')
+    tag_ids: tuple = setting((0,), 'the tags to track, in the order of their features (4 per tag)',
+                             range=(0, 2 ** 30 - 1))
+    tag_min_contrast: float = setting(tags.DEFAULT_MIN_CONTRAST, "least grey-level difference between a tag's "
+                                      'black border and its white margin', range=(1.0, 255.0))
+    # inputs
+    image_transport: str = setting('raw', f'{" or ".join(TRANSPORTS)}: sensor_msgs/Image on the image topics, or '
+                                   'sensor_msgs/CompressedImage (JPEG, PNG) on <image topic>/compressed',
+                                   read_only=True)
+    max_pair_skew: float = setting(None, 'largest |right stamp - left stamp| of a stereo pair, s; 0 = half the '
+                                   'frame period measured from the stream', kind='float', range=(0.0, 10.0))
     # the node
     pixel_noise_sigma: float = setting(0.0, 'std of Gaussian noise added to published pixel coordinates (noise '
                                        'studies)', range=(0.0, 100.0))
     noise_seed: int = setting(0, 'seed of the pixel noise', range=(0, 2 ** 31 - 1), read_only=True)
-    pair_buffer_size: int = setting(10, 'unpaired frames kept per side while waiting for the other image of the '
-                                    'pair', range=(1, 1000))
+    pair_buffer_size: int = setting(10, 'frames kept per side while waiting for the other image of the pair',
+                                    range=(1, 1000))
     use_model: bool = setting(True, 'predict marker positions from /projective_model and /joint_states')
     joint_wait: float = setting(0.03, 'wall seconds a pair may wait for the /joint_states reading with its stamp '
                                 '(model prediction); 0 = never wait', range=(0.0, 1.0))
@@ -118,12 +146,37 @@ SETTINGS = (TrackerSettings,)
 CONFIG_OVERRIDES: dict = {}
 
 #: the settings that make the tracker (a change re-acquires every marker)
-TRACKER_FIELDS = ('marker_ids', 'marker_colors', 'centroid', *MARKER_GATE_NAMES, *TRACKER_SETTING_NAMES)
+TRACKER_FIELDS = ('marker_ids', 'marker_colors', 'centroid', *MARKER_GATE_NAMES, *TRACKER_SETTING_NAMES,
+                  'detector', 'tag_family', 'tag_ids', 'tag_min_contrast')
+#: the settings that make the stereo pairer (a change forgets the frames waiting for a partner)
+PAIRING_FIELDS = ('max_pair_skew', 'pair_buffer_size')
 
 
-def make_tracker(settings: TrackerSettings) -> StereoTracker:
-    """A fresh tracker from the node's settings; InputError naming what is wrong."""
+def make_tracker(settings: TrackerSettings):
+    """A fresh StereoTracker or StereoTagTracker from the node's settings; InputError naming what is wrong."""
+    if settings.detector not in DETECTORS:
+        raise InputError(f'detector {settings.detector!r} is not one of {", ".join(DETECTORS)}')
+    if settings.image_transport not in TRANSPORTS:
+        raise InputError(f'image_transport {settings.image_transport!r} is not one of {", ".join(TRANSPORTS)}')
+    if settings.tag_family not in tags.TAG_FAMILIES:
+        raise InputError(f'tag_family {settings.tag_family!r} is not one of {", ".join(tags.TAG_FAMILIES)}')
+    if settings.detector == 'tags':
+        return tags.StereoTagTracker(settings.tag_family, settings.tag_ids, settings.tag_min_contrast)
     return tracker_from_parameters(asdict(settings))
+
+
+def make_pairer(settings: TrackerSettings) -> StereoPairer:
+    """The stereo pairer of the node's settings (max_pair_skew None = automatic)."""
+    skew = None if settings.max_pair_skew is None else int(round(settings.max_pair_skew * 1e9))
+    return StereoPairer(max_skew=skew, queue_size=settings.pair_buffer_size)
+
+
+def _ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _stamp(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 class TrackerNode(Node):
@@ -133,10 +186,12 @@ class TrackerNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.parameters = NodeParameters(self, SETTINGS, check=self._check, apply=self._apply)
         self.settings = self.parameters.get(TrackerSettings)
-        self.dropped_unpaired = 0
         self.bad_inputs = 0
         self.pairs = 0
-        self._pending = (OrderedDict(), OrderedDict())  # stamp ns -> Image, per side
+        self.pairer = make_pairer(self.settings)
+        self._input_error = ''                   # why the last pair was refused ('' = the last one was good)
+        self._reported: set = set()              # input errors already logged
+        self._dropped_said, self._drop_log_due = 0, 0    # dropped frames last logged, when the next log may come
         self._model = None
         self._joint_positions: dict = {}
         # recent joint readings by stamp (ns): the prediction for an image pair uses the reading
@@ -152,14 +207,26 @@ class TrackerNode(Node):
         # /joint_states first: an executor serves ready subscriptions in creation order, so the reading
         # published with a frame is taken before the frame's images
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_states, 10)
-        self.create_subscription(Image, topics.LEFT_IMAGE, lambda m: self._on_image(0, m), image_qos)
-        self.create_subscription(Image, topics.RIGHT_IMAGE, lambda m: self._on_image(1, m), image_qos)
+        compressed = self.settings.image_transport == 'compressed'
+        kind, suffix = (CompressedImage, '/compressed') if compressed else (Image, '')
+        self.create_subscription(kind, topics.LEFT_IMAGE + suffix, lambda m: self._on_image(0, m), image_qos)
+        self.create_subscription(kind, topics.RIGHT_IMAGE + suffix, lambda m: self._on_image(1, m), image_qos)
         model_qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                                reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(String, topics.MODEL, self._on_model, model_qos)
         self.features_pub = self.create_publisher(PointCloud2, topics.FEATURES, 10)
         self.debug_pub = self.create_publisher(Image, '~/debug_image', 2)
-        self.get_logger().info(f'tracking {len(self.tracker.markers)} markers {self.tracker.ids.tolist()}')
+        self.status_pub = self.create_publisher(DiagnosticStatus, '~/status', 10)
+        what = (f'{self.settings.tag_family} tags {list(self.settings.tag_ids)} (features'
+                if self.settings.detector == 'tags' else f'{len(self.tracker.ids)} markers (ids')
+        self.get_logger().info(f'tracking {what} {self.tracker.ids.tolist()}) on {self.settings.image_transport} '
+                               f'images of {self.resolve_topic_name(topics.LEFT_IMAGE + suffix)} and '
+                               f'{self.resolve_topic_name(topics.RIGHT_IMAGE + suffix)}')
+
+    @property
+    def dropped_unpaired(self) -> int:
+        """Frames dropped by the pairing (no partner within max_pair_skew, queue overflow, out of order)."""
+        return self.pairer.stats.dropped
 
     # -- parameters -------------------------------------------------------------------------
     @staticmethod
@@ -171,6 +238,8 @@ class TrackerNode(Node):
         if changed[TrackerSettings] & set(TRACKER_FIELDS):
             self.tracker = make_tracker(self.settings)
             self.get_logger().info('tracker settings changed: markers re-acquired from the next frame')
+        if changed[TrackerSettings] & set(PAIRING_FIELDS):
+            self.pairer = make_pairer(self.settings)
 
     # -- inputs -----------------------------------------------------------------------------
     def _on_model(self, msg: String):
@@ -232,33 +301,19 @@ class TrackerNode(Node):
             self.get_logger().error(f'model prediction failed: {exc}', throttle_duration_sec=5.0)
             return None, None
 
-    def _on_image(self, side: int, msg: Image):
-        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        mine, other = self._pending[side], self._pending[1 - side]
-        partner = other.pop(key, None)
-        if partner is None:
-            if mine.pop(key, None) is not None:
-                self.dropped_unpaired += 1  # a second frame with the same stamp on one side
-            mine[key] = msg
-            while len(mine) > self.settings.pair_buffer_size:
-                mine.popitem(last=False)
-                self.dropped_unpaired += 1
-            return
-        # frames older than a completed pair can no longer be paired
-        dropped = self.dropped_unpaired
-        for pending in self._pending:
-            for k in [k for k in pending if k < key]:
-                del pending[k]
-                self.dropped_unpaired += 1
-        if self.dropped_unpaired > dropped:
-            self.get_logger().warn(f'{self.dropped_unpaired} unpaired image(s) dropped so far (no image of '
-                                   'the other camera with the same stamp)', throttle_duration_sec=5.0)
-        left, right = (msg, partner) if side == 0 else (partner, msg)
-        if self._waits_for_joints(key):
-            self._flush_waiting()                   # at most one pair waits
-            self._waiting = (key, time.monotonic(), left, right)
-            return
-        self._process(left, right)
+    def _on_image(self, side: int, msg):
+        for pair in self.pairer.push(side, _ns(msg.header.stamp), msg):
+            if self._waits_for_joints(pair.stamp):
+                self._flush_waiting()                   # at most one pair waits
+                self._waiting = (pair.stamp, time.monotonic(), pair)
+            else:
+                self._process(pair)
+        dropped = self.pairer.stats.dropped
+        if dropped > self._dropped_said and self.get_clock().now().nanoseconds > self._drop_log_due:
+            self._dropped_said = dropped
+            self._drop_log_due = self.get_clock().now().nanoseconds + 5_000_000_000
+            self.get_logger().warn(f'{dropped} image(s) dropped so far by the stereo pairing (no image of the '
+                                   f'other camera within max_pair_skew {self.pairer.max_skew * 1e-6:.1f} ms)')
 
     def _waits_for_joints(self, key: int) -> bool:
         """Hold a pair whose joint reading (same stamp) has not arrived yet, for the model prediction."""
@@ -270,39 +325,67 @@ class TrackerNode(Node):
         """Process the waiting pair if its reading arrived (``key``), it timed out (``now``), or always."""
         if self._waiting is None:
             return
-        stamp, since, left, right = self._waiting
+        stamp, since, pair = self._waiting
         if key is not None and key < stamp:
             return
         if now is not None and key is None and now - since < self.settings.joint_wait:
             return
         self._waiting = None
-        self._process(left, right)
+        self._process(pair)
 
-    def _process(self, left_msg: Image, right_msg: Image):
+    def _process(self, pair):
         try:
-            left = image_from_msg(left_msg)
-            right = image_from_msg(right_msg)
+            left = image_from_msg(pair.left)
+            right = image_from_msg(pair.right)
         except InputError as exc:
-            self.bad_inputs += 1
-            self.get_logger().error(f'image pair skipped: {exc}', throttle_duration_sec=2.0)
+            self._refuse(f'image pair skipped: {exc}')
             return
         try:
-            pred_left, pred_right = self._prediction(
-                left_msg.header.stamp.sec * 1_000_000_000 + left_msg.header.stamp.nanosec)
-            stamp = left_msg.header.stamp
-            features = self.tracker.update(left, right, stamp.sec + stamp.nanosec * 1e-9, pred_left, pred_right)
+            stamp = _stamp(pair.stamp)
+            pred_left, pred_right = self._prediction(pair.stamp)
+            features = self.tracker.update(left, right, pair.stamp * 1e-9, pred_left, pred_right)
             published = add_pixel_noise(features, self.settings.pixel_noise_sigma, self._rng)
             self.features_pub.publish(features_to_msg(published, self.settings.frame_id, stamp))
             self.pairs += 1
+            self._input_error = ''
+            self._publish_status(pair, features)
             if self.debug_pub.get_subscription_count() > 0:
                 self.debug_pub.publish(self.debug_image(left, right, features, stamp))
         except ProjectiveServoError as exc:
-            self.bad_inputs += 1
-            self.get_logger().error(f'image pair skipped: {exc}', throttle_duration_sec=2.0)
+            self._refuse(f'image pair skipped: {exc}')
         except Exception as exc:  # noqa: BLE001 - never let one frame take the node down
-            self.bad_inputs += 1
-            self.get_logger().error(f'image pair skipped after an unexpected error: {exc!r}',
-                                    throttle_duration_sec=2.0)
+            self._refuse(f'image pair skipped after an unexpected error: {exc!r}')
+
+    def _refuse(self, reason: str) -> None:
+        """Count a refused pair, log its reason the first time, and say it in ~/status (level ERROR)."""
+        self.bad_inputs += 1
+        self._input_error = reason
+        if reason not in self._reported:
+            self._reported.add(reason)
+            self.get_logger().error(f'{reason} (said once; ~/status tells while it lasts)')
+        self._publish_status()
+
+    def _publish_status(self, pair=None, features=None) -> None:
+        stats = self.pairer.stats
+        period = self.pairer.period
+        status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id='projective_servo')
+        if self._input_error:
+            status.level, status.message = DiagnosticStatus.ERROR, self._input_error
+        else:
+            seen = int((np.isfinite(features.left).all(axis=1) & np.isfinite(features.right).all(axis=1)).sum())
+            status.level = DiagnosticStatus.OK if seen == len(features.ids) else DiagnosticStatus.WARN
+            status.message = f'{seen} of {len(features.ids)} markers seen in both images'
+        values = {
+            'pairs': stats.pairs, 'published': self.pairs, 'refused': self.bad_inputs,
+            'dropped_unmatched_left': stats.unmatched[0], 'dropped_unmatched_right': stats.unmatched[1],
+            'dropped_overflow': sum(stats.overflow), 'dropped_out_of_order': sum(stats.out_of_order),
+            'pair_skew_ms': f'{pair.skew * 1e-6:.3f}' if pair is not None else '',
+            'max_abs_pair_skew_ms': f'{stats.max_abs_skew * 1e-6:.3f}',
+            'max_pair_skew_ms': f'{self.pairer.max_skew * 1e-6:.3f}',
+            'frame_period_ms': f'{period * 1e-6:.3f}' if period is not None else '',
+        }
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        self.status_pub.publish(status)
 
     def debug_image(self, left, right, features, stamp) -> Image:
         """Left and right side by side (heights padded to the taller) with detections drawn."""

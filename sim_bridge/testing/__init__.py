@@ -11,6 +11,7 @@ Modules
 ``truth``      the exact projective model of a simulated world, the Cramér–Rao bound of the joints.
 ``run_bag``    a recorded run (acquisition and servoing) written into a bag without ROS.
 ``images``     synthetic images of shaded spheres with known centres, for the tracker.
+``tag_images`` synthetic images of printed fiducial tags with known corners, for the tag detector.
 
 The simulator world the tests share is the ``world`` fixture of the root ``conftest.py``.
 """

@@ -82,8 +82,8 @@ def test_declared_parameters_match_config_and_core():
     for name in TRACKER_SETTING_NAMES:
         assert declared[name] == default_of(TrackerConfig, name), name
     assert set(params) == set(declared)
-    for name, default in declared.items():
-        assert params[name] == (list(default) if isinstance(default, tuple) else default), name
+    for s in settings_of(TrackerSettings):
+        assert params[s.name] == s.ros_default, s.name
 
 
 def test_default_markers_are_accepted_by_the_python_api_too():
@@ -143,9 +143,9 @@ def test_unpaired_frames_dropped_and_counted(harness):
     assert node.dropped_unpaired == 1 and node.pairs == 1
     for k in range(15):                            # the right camera stalls: bounded buffer
         node._on_image(0, image(LEFT, 10.0 + k))
-    assert len(node._pending[0]) == 10 and node.dropped_unpaired == 1 + 5
+    assert node.pairer.pending == (10, 0) and node.dropped_unpaired == 1 + 5
     node._on_image(1, image(RIGHT, 24.0, 'right'))  # pairs with the newest, drops the other 9
-    assert node.pairs == 2 and node.dropped_unpaired == 15 and not any(node._pending)
+    assert node.pairs == 2 and node.dropped_unpaired == 15 and node.pairer.pending == (0, 0)
     assert harness.spin_for(2)
     assert [f.stamp for f in harness.features] == pytest.approx([2.0, 24.0])
 

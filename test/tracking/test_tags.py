@@ -5,8 +5,7 @@ import pytest
 from projective_servo.errors import InputError
 from projective_servo.features import StereoFeatures, pack_points, unpack_points
 from projective_servo.tags import TAG_FAMILIES, StereoTagTracker, TagDetector, feature_ids, refine_corners, tag_image
-
-from .tag_images import draw_tags, random_corners
+from sim_bridge.testing.tag_images import draw_tags, random_corners
 
 SHAPE = (576, 768)
 
