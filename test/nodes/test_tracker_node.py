@@ -219,10 +219,11 @@ def test_pixel_noise_seeded(ros_context):
 def _model_yaml(u_at_zero):
     """One prismatic joint moving marker 0 to the right by 100 px per metre (P picks X, Y)."""
     P = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])
+    P_right = P + [[0, 0, 0.1, 0], [0, 0, 0, 0], [0, 0, 0, 0]]     # another centre; the same image of Z = 0
     G = np.zeros((1, 4, 4))
     G[0, 0, 3] = 100.0
     points = [[u_at_zero[0], u_at_zero[1], 0.0, 1.0]]
-    model = ProjectiveModel([JointSpec('slide', 'prismatic')], [0.0], P, P, G, points, marker_ids=[0])
+    model = ProjectiveModel([JointSpec('slide', 'prismatic')], [0.0], P, P_right, G, points, marker_ids=[0])
     return model.to_yaml()
 
 
