@@ -4,6 +4,7 @@
 # play every topic except the command topics /joint_velocity_controller/commands and
 # /joint_trajectory_controller/joint_trajectory, which are replayed only when named in
 # replay_command_topics (replaying old commands into a live robot moves it).
+# Every value is the declared default (player_node.PlayerSettings).
 bag_player:
   ros__parameters:
     bag: ""                    # bag directory or .mcap file (required)

@@ -2,6 +2,7 @@
 # ros2 run projective_servo recorder_node --ros-args --params-file config/recorder_node.yaml -p output:=run_bag
 # `topics` / `exclude_topics` (string arrays) are left out here: not set = record every topic.
 # Set them on the command line, e.g. -p "topics:=[/joint_states,/stereo/features]".
+# Every value is the declared default (recorder_node.RecorderSettings).
 bag_recorder:
   ros__parameters:
     output: ""                 # bag directory to create; "" = rosbag2_<date-time>

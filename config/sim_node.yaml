@@ -1,4 +1,6 @@
-# Parameters of the simulator node (executable sim_node); see sim_bridge/sim_node.py.
+# Parameters of the simulator node (executable sim_node); see sim_bridge/sim_node.py (SimSettings).
+# Every value is the declared default. Left out here (empty lists = none): start_configuration
+# (initial joint positions; [] = the start of start_task) and joints (command order; [] = the scene's).
 stereo_arm_sim:
   ros__parameters:
     scene: ''                      # scene YAML; empty = config/scene_puma.yaml

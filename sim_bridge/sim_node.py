@@ -41,16 +41,11 @@ any other entry is written ``topic:package/msg/Type``.
 from __future__ import annotations
 
 import importlib
-import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
-import rclpy
-from rcl_interfaces.msg import ParameterType, SetParametersResult
-from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
@@ -66,13 +61,16 @@ from projective_servo.nodes.conversions import (
     sec_to_stamp,
     stamp_to_sec,
 )
-from projective_servo.nodes.parameters import descriptor
+from projective_servo.nodes.parameters import NodeParameters
+from projective_servo.nodes.running import run_node
+from projective_servo.settings import setting
 
 from .messages import camera_info_msg, markers_to_msg
 from .scene import load_scene
 from .world import StereoArmWorld
 
-__all__ = ['NODE_NAME', 'TRAJECTORY_TOPIC', 'VELOCITY_TOPIC', 'StereoArmSimNode', 'main']
+__all__ = ['CONFIG_OVERRIDES', 'NODE_NAME', 'SETTINGS', 'TRAJECTORY_TOPIC', 'VELOCITY_TOPIC', 'SimSettings',
+           'StereoArmSimNode', 'main']
 
 NODE_NAME = 'stereo_arm_sim'
 VELOCITY_TOPIC = topics.VELOCITY_COMMANDS
@@ -98,59 +96,69 @@ def _message_type(spec: str):
         raise InputError(f'sync_topics: unknown message type {type_name!r}') from None
 
 
+@dataclass(frozen=True)
+class SimSettings:
+    """The simulator node's settings (each one ROS parameter; see projective_servo.settings)."""
+
+    scene: str = setting('', 'scene YAML path; empty = config/scene_puma.yaml', read_only=True)
+    mode: str = setting('images', "'images' (rendered stereo pairs) or 'ideal_features' (also publish analytic "
+                        'features on /stereo/features)')
+    pixel_noise_sigma: float = setting(0.0, 'ideal_features: Gaussian pixel noise sigma (px)', range=(0.0, 50.0))
+    seed: int = setting(0, 'seed of the ideal-features noise', range=(0, 2 ** 31 - 1), read_only=True)
+    camera_rate: float = setting(20.0, 'frames per simulated second', range=(0.1, 1000.0), read_only=True)
+    physics_rate: float = setting(400.0, 'physics steps per simulated second (a multiple of camera_rate)',
+                                  range=(1.0, 100000.0), read_only=True)
+    real_time_factor: float = setting(1.0, 'simulated seconds per wall second; 0 = as fast as possible',
+                                      range=(0.0, 100.0))
+    synchronous: bool = setting(False, 'advance a frame only after every sync topic answered (or sync_timeout)',
+                                read_only=True)
+    sync_topics: tuple = setting((VELOCITY_TOPIC,), 'topics whose messages release the next frame in synchronous '
+                                 'mode ("topic" or "topic:package/msg/Type")', read_only=True)
+    sync_timeout: float = setting(1.0, 'synchronous mode: wall seconds to wait for the answers',
+                                  range=(0.001, 3600.0))
+    publish_images: bool = setting(True, 'render and publish the stereo images')
+    publish_ground_truth: bool = setting(True, 'publish /ground_truth/* (evaluation only)')
+    parallel_render: bool = setting(True, 'render the right camera in a helper process', read_only=True)
+    start_task: str = setting('', "scene task whose start is the initial configuration; empty = the scene's first "
+                              'task', read_only=True)
+    start_configuration: tuple | None = setting(None, 'initial joint positions (rad, m) in scene joint order; '
+                                                'overrides start_task; [] = none', kind='float[]', read_only=True)
+    joints: tuple | None = setting(None, 'joint order of the velocity commands; [] = the scene joints',
+                                   kind='str[]', read_only=True)
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise InputError(f'mode must be one of {MODES}, got {self.mode!r}')
+
+
+#: the settings classes the node's parameters are declared from
+SETTINGS = (SimSettings,)
+#: values of config/sim_node.yaml that differ from the declared defaults on purpose (none)
+CONFIG_OVERRIDES: dict = {}
+
+
 class StereoArmSimNode(Node):
     """Wraps one :class:`~sim_bridge.world.StereoArmWorld`; see the module docstring for the interface."""
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        d = descriptor
-        self.declare_parameter('scene', '', d('scene YAML path; empty = config/scene_puma.yaml', read_only=True))
-        self.declare_parameter('mode', 'images', d("'images' (rendered stereo pairs) or 'ideal_features' "
-                                                   "(also publish analytic features on /stereo/features)"))
-        self.declare_parameter('pixel_noise_sigma', 0.0,
-                               d('ideal_features: Gaussian pixel noise sigma (px)', (0.0, 50.0)))
-        self.declare_parameter('seed', 0, d('seed of the ideal-features noise', (0, 2 ** 31 - 1), read_only=True))
-        self.declare_parameter('camera_rate', 20.0, d('frames per simulated second', (0.1, 1000.0), read_only=True))
-        self.declare_parameter('physics_rate', 400.0, d('physics steps per simulated second (a multiple of '
-                                                        'camera_rate)', (1.0, 100000.0), read_only=True))
-        self.declare_parameter('real_time_factor', 1.0, d('simulated seconds per wall second; 0 = as fast as '
-                                                          'possible', (0.0, 100.0)))
-        self.declare_parameter('synchronous', False, d('advance a frame only after every sync topic answered '
-                                                       '(or sync_timeout)', read_only=True))
-        self.declare_parameter('sync_topics', [VELOCITY_TOPIC], d(
-            'topics whose messages release the next frame in synchronous mode ("topic" or '
-            '"topic:package/msg/Type")', read_only=True, type=ParameterType.PARAMETER_STRING_ARRAY))
-        self.declare_parameter('sync_timeout', 1.0, d('synchronous mode: wall seconds to wait for the answers',
-                                                      (0.001, 3600.0)))
-        self.declare_parameter('publish_images', True, d('render and publish the stereo images'))
-        self.declare_parameter('publish_ground_truth', True, d('publish /ground_truth/* (evaluation only)'))
-        self.declare_parameter('parallel_render', True, d('render the right camera in a helper process',
-                                                          read_only=True))
-        self.declare_parameter('start_task', '', d("scene task whose start is the initial configuration; "
-                                                   "empty = the scene's first task", read_only=True))
-        self.declare_parameter('start_configuration', Parameter.Type.DOUBLE_ARRAY, d(
-            'initial joint positions (rad, m) in scene joint order; overrides start_task', read_only=True))
-        self.declare_parameter('joints', Parameter.Type.STRING_ARRAY, d(
-            'joint order of the velocity commands; default: the scene joints', read_only=True))
-
-        if self.get_parameter('mode').value not in MODES:
-            raise InputError(f"mode must be one of {MODES}, got {self.get_parameter('mode').value!r}")
-        scene_path = self.get_parameter('scene').value or None
+        self.parameters = NodeParameters(self, SETTINGS, apply=self._apply_settings)
+        self.settings = settings = self.parameters.get(SimSettings)
+        scene_path = settings.scene or None
         scene = load_scene(scene_path)
-        start = self._array('start_configuration') or self.get_parameter('start_task').value or None
-        self.world = StereoArmWorld(scene, render=True, physics_rate=self.get_parameter('physics_rate').value,
-                                    camera_rate=self.get_parameter('camera_rate').value,
-                                    parallel=bool(self.get_parameter('parallel_render').value
-                                                  and self.get_parameter('publish_images').value),
-                                    start=np.asarray(start, dtype=float) if isinstance(start, list) else start)
-        joints = self._array('joints') or list(self.world.joint_names)
+        start = settings.start_configuration or settings.start_task or None
+        self.world = StereoArmWorld(scene, render=True, physics_rate=settings.physics_rate,
+                                    camera_rate=settings.camera_rate,
+                                    parallel=settings.parallel_render and settings.publish_images,
+                                    start=np.asarray(start, dtype=float) if isinstance(start, tuple) else start)
+        joints = list(settings.joints or self.world.joint_names)
         unknown = [j for j in joints if j not in self.world.joint_names]
         if unknown or len(set(joints)) != len(joints):
             self.world.close()
             raise InputError(f'joints: {joints} must be distinct scene joints {self.world.joint_names}')
         self.command_joints = joints
         self._command_index = np.array([self.world.joint_names.index(j) for j in joints], dtype=int)
-        self._rng = np.random.default_rng(self.get_parameter('seed').value)
+        self._rng = np.random.default_rng(settings.seed)
         self.frames_published = 0
         self.pairs_published = 0
         self.sync_timeouts = 0
@@ -169,7 +177,7 @@ class StereoArmSimNode(Node):
         self._pub_markers = self.create_publisher(PointCloud2, '/ground_truth/markers', 10)
         self._pub_true = self.create_publisher(PointCloud2, '/ground_truth/features', 10)
 
-        self.synchronous = bool(self.get_parameter('synchronous').value)
+        self.synchronous = settings.synchronous
         self._sync_topics = []
         self._awaiting: set = set()
         self._await_deadline = 0.0
@@ -177,7 +185,7 @@ class StereoArmSimNode(Node):
         self._started = not self.synchronous
         self._ready_since = None
         if self.synchronous:
-            specs = self._array('sync_topics')
+            specs = list(settings.sync_topics)
             if not specs:
                 self.world.close()
                 raise InputError('sync_topics: synchronous mode needs at least one topic')
@@ -188,36 +196,20 @@ class StereoArmSimNode(Node):
                     self.create_subscription(msg_type, topic, lambda msg, t=topic: self._sync_received(t, msg), 10)
         self.create_subscription(Float64MultiArray, VELOCITY_TOPIC, self._on_velocity, 10)
         self.create_subscription(JointTrajectory, TRAJECTORY_TOPIC, self._on_trajectory, 10)
-        self.add_on_set_parameters_callback(self._validate_parameters)
         self._next_due = time.monotonic()
         self._timer = None
-        self._make_timer(self.get_parameter('real_time_factor').value)
+        self._make_timer(settings.real_time_factor)
         self.get_logger().info(
             f'scene {scene.name!r} ({scene.source}), joints {self.world.joint_names}, '
             f'{self.world.camera_rate:g} Hz frames, {self.world.physics_rate:g} Hz physics, mode '
-            f'{self.get_parameter("mode").value}, '
+            f'{settings.mode}, '
             f'{"synchronous on " + str(self._sync_topics) if self.synchronous else "free-running"}')
 
     # ------------------------------------------------------------------ parameters
-    def _array(self, name) -> list:
-        try:
-            value = self.get_parameter(name).value
-        except ParameterUninitializedException:
-            return []
-        return list(value) if value is not None else []
-
-    def _validate_parameters(self, params) -> SetParametersResult:
-        for p in params:
-            if p.name == 'mode' and p.value not in MODES:
-                return SetParametersResult(successful=False, reason=f'mode must be one of {MODES}, got {p.value!r}')
-            if p.name in ('pixel_noise_sigma', 'real_time_factor', 'sync_timeout') and (
-                    p.type_ not in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER) or not math.isfinite(p.value)):
-                return SetParametersResult(successful=False, reason=f'{p.name} must be a finite number')
-        values = {p.name: p.value for p in params}
-        if 'real_time_factor' in values or 'sync_timeout' in values:
-            self._make_timer(float(values.get('real_time_factor', self._rtf)),
-                             float(values.get('sync_timeout', self.get_parameter('sync_timeout').value)))
-        return SetParametersResult(successful=True)
+    def _apply_settings(self, values: dict, changed: dict) -> None:
+        self.settings = values[SimSettings]
+        if changed[SimSettings] & {'real_time_factor', 'sync_timeout'}:
+            self._make_timer(self.settings.real_time_factor, self.settings.sync_timeout)
 
     def _make_timer(self, rtf: float, sync_timeout: float | None = None):
         """(Re)create the frame timer for real-time factor ``rtf``.
@@ -235,7 +227,7 @@ class StereoArmSimNode(Node):
             check = max(0.002, min(0.01, period / self._rtf / 5))
         elif self.synchronous:
             if sync_timeout is None:
-                sync_timeout = float(self.get_parameter('sync_timeout').value)
+                sync_timeout = self.settings.sync_timeout
             check = max(0.002, min(0.05, sync_timeout / 10))
         else:
             check = 0.002
@@ -293,7 +285,7 @@ class StereoArmSimNode(Node):
 
     def _consumers_present(self) -> bool:
         """Synchronous start: every sync topic has a publisher and the frame topic a subscriber."""
-        frames = self._pub_features if self.get_parameter('mode').value == 'ideal_features' else self._pub_left
+        frames = self._pub_features if self.settings.mode == 'ideal_features' else self._pub_left
         return (all(self.count_publishers(t) > 0 for t in self._sync_topics)
                 and frames.get_subscription_count() > 0)
 
@@ -317,7 +309,7 @@ class StereoArmSimNode(Node):
                 return
             self.sync_timeouts += 1
             self.get_logger().warning(f'synchronous mode: no answer on {sorted(self._awaiting)} within '
-                                      f'{self.get_parameter("sync_timeout").value} s; advancing '
+                                      f'{self.settings.sync_timeout} s; advancing '
                                       f'({self.sync_timeouts} timeouts)', throttle_duration_sec=5.0)
             self._awaiting = set()
         if self._rtf > 0 and now < self._next_due:
@@ -333,7 +325,7 @@ class StereoArmSimNode(Node):
         self.publish_frame()
         if self.synchronous:
             self._awaiting = set(self._sync_topics)
-            self._await_deadline = time.monotonic() + float(self.get_parameter('sync_timeout').value)
+            self._await_deadline = time.monotonic() + self.settings.sync_timeout
 
     def publish_frame(self):
         """Publish the current state as one frame (clock, joint states, images/features, ground truth)."""
@@ -348,14 +340,14 @@ class StereoArmSimNode(Node):
         js.position = world.joint_positions().tolist()
         js.velocity = world.joint_velocities().tolist()
         self._pub_joints.publish(js)
-        if self.get_parameter('publish_ground_truth').value:
+        if self.settings.publish_ground_truth:
             for pub, cam in zip(self._pub_info, world.cameras):
                 pub.publish(camera_info_msg(cam, stamp))
             self._pub_markers.publish(markers_to_msg(world.marker_ids, world.marker_positions(), stamp))
             left, right = world.true_projections()
             self._pub_true.publish(features_to_msg(StereoFeatures(t, world.marker_ids, left, right), stamp=stamp))
         wanted = self._pub_left.get_subscription_count() + self._pub_right.get_subscription_count()
-        if self.get_parameter('publish_images').value and wanted:  # nobody listening: no rendering
+        if self.settings.publish_images and wanted:  # nobody listening: no rendering
             try:
                 left, right = world.render()
             except Exception as exc:  # noqa: BLE001 - a failed render must not stop the clock
@@ -364,8 +356,8 @@ class StereoArmSimNode(Node):
                 self._pub_left.publish(image_to_msg(left, stamp, 'stereo_left'))
                 self._pub_right.publish(image_to_msg(right, stamp, 'stereo_right'))
                 self.pairs_published += 1
-        if self.get_parameter('mode').value == 'ideal_features':
-            features = world.ideal_features(float(self.get_parameter('pixel_noise_sigma').value), self._rng)
+        if self.settings.mode == 'ideal_features':
+            features = world.ideal_features(self.settings.pixel_noise_sigma, self._rng)
             self._pub_features.publish(features_to_msg(features, stamp=stamp))
         self.frames_published += 1
 
@@ -374,19 +366,9 @@ class StereoArmSimNode(Node):
         return super().destroy_node()
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = StereoArmSimNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    return run_node(StereoArmSimNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':
-    main()
+    raise SystemExit(main())

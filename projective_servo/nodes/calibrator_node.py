@@ -27,19 +27,13 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-)
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
@@ -54,47 +48,87 @@ from ..calibration.acquisition import Acquisition, AcquisitionSettings
 from ..errors import CalibrationError, InputError, ProjectiveServoError
 from ..joints import JOINT_TYPES
 from ..model import ProjectiveModel
+from ..settings import default_of, setting
 from .conversions import features_from_msg, stamp_to_sec
-from .parameters import descriptor
+from .parameters import NodeParameters
+from .running import run_node
 
-__all__ = ['MODEL_TOPIC', 'NODE_NAME', 'TRAJECTORY_TOPIC', 'CalibratorNode', 'main', 'summary']
+__all__ = ['CONFIG_OVERRIDES', 'MODEL_TOPIC', 'NODE_NAME', 'SETTINGS', 'TRAJECTORY_TOPIC', 'CalibratorNode',
+           'CalibratorSettings', 'main', 'summary']
 
 NODE_NAME = 'calibrator'
 TRAJECTORY_TOPIC = topics.TRAJECTORY
 MODEL_TOPIC = topics.MODEL
 FEATURES_TOPIC = topics.FEATURES
 JOINT_STATES_TOPIC = topics.JOINT_STATES
-DEFAULT_JOINTS = ['joint1', 'joint2', 'joint3', 'joint4', 'joint5', 'joint6']
 
-#: parameter -> (default, description, range or None)
-PARAMETERS = {
-    'joint_types': ([], "type per joint, 'revolute' or 'prismatic'; empty = all revolute", None),
-    'zero_reference': ([], 'the zero reference q0 (rad or m, one per joint); empty = where the arm is at ~/acquire',
-                       None),
-    'amplitudes': ([], ('trial amplitude per joint (rad or m); empty = the paper\'s 30, 20, 30, 40, 60, 60 deg '
-                    '(30 deg beyond, 0.1 m for prismatic joints)'), None),
-    'fractions': ([1.0], ('multiples of the amplitude visited per joint: [1.0] = the paper\'s protocol, e.g. '
-                   '[-1.0, -0.5, 0.5, 1.0] = the multi-angle protocol'), None),
-    'return_to_zero': (True, 'go back to the zero reference (and measure it) after each joint', None),
-    'frames_per_pose': (5, 'feature frames averaged per pose once the arm has settled', (1, 1000)),
-    'position_tol': (2e-3, 'settled: every joint within this of its target (rad or m) ...', (1e-9, 1.0)),
-    'velocity_tol': (1e-2, '... and slower than this (rad/s or m/s, where /joint_states has velocities) ...',
-                     (1e-9, 10.0)),
-    'settle_samples': (3, '... in this many consecutive joint states', (1, 10000)),
-    'move_duration': (2.0, 'time_from_start of each trajectory point (s)', (0.01, 600.0)),
-    'pose_timeout': (30.0, 'a pose not measured within this (s, wall clock) fails the acquisition', (0.1, 3600.0)),
-    'model_path': ('', 'MODEL.yaml written after each successful acquisition and loaded at start-up; empty = none',
-                   None),
-    'observations_path': ('', 'OBS.json of the last acquisition (written even if the estimation fails); empty = none',
-                          None),
+
+def _acquisition(name):
+    return default_of(AcquisitionSettings, name)
+
+
+@dataclass(frozen=True)
+class CalibratorSettings:
+    """The calibrator's settings (each one ROS parameter; see projective_servo.settings); the pose
+    settling defaults are :class:`~projective_servo.calibration.acquisition.AcquisitionSettings`'."""
+
+    joints: tuple = setting(('joint1', 'joint2', 'joint3', 'joint4', 'joint5', 'joint6'), 'joint names (as on '
+                            '/joint_states and the trajectory controller), in model order', read_only=True)
+    joint_types: tuple = setting((), "type per joint, 'revolute' or 'prismatic'; [] = all revolute", kind='str[]')
+    zero_reference: tuple = setting((), 'the zero reference q0 (rad or m, one per joint); [] = where the arm is at '
+                                    '~/acquire', kind='float[]')
+    amplitudes: tuple = setting((), "trial amplitude per joint (rad or m); [] = the paper's 30, 20, 30, 40, 60, 60 "
+                                'deg (30 deg beyond, 0.1 m for prismatic joints)', kind='float[]')
+    fractions: tuple = setting((1.0,), "multiples of the amplitude visited per joint: [1.0] = the paper's protocol, "
+                               'e.g. [-1.0, -0.5, 0.5, 1.0] = the multi-angle protocol')
+    return_to_zero: bool = setting(True, 'go back to the zero reference (and measure it) after each joint')
+    frames_per_pose: int = setting(_acquisition('frames_per_pose'), 'feature frames averaged per pose once the arm '
+                                   'has settled', range=(1, 1000))
+    position_tol: float = setting(_acquisition('position_tol'), 'settled: every joint within this of its target '
+                                  '(rad or m) ...', range=(1e-9, 1.0))
+    velocity_tol: float = setting(_acquisition('velocity_tol'), '... and slower than this (rad/s or m/s, where '
+                                  '/joint_states has velocities) ...', range=(1e-9, 10.0))
+    settle_samples: int = setting(_acquisition('settle_samples'), '... in this many consecutive joint states',
+                                  range=(1, 10000))
+    move_duration: float = setting(2.0, 'time_from_start of each trajectory point (s)', range=(0.01, 600.0))
+    pose_timeout: float = setting(_acquisition('pose_timeout'), 'a pose not measured within this (s, wall clock) '
+                                  'fails the acquisition', range=(0.1, 3600.0))
+    model_path: str = setting('', 'MODEL.yaml written after each successful acquisition and loaded at start-up; '
+                              'empty = none', read_only=True)
+    observations_path: str = setting('', 'OBS.json of the last acquisition (written even if the estimation fails); '
+                                     'empty = none')
+
+    def __post_init__(self):
+        n = len(self.joints)
+        if n == 0:
+            raise InputError('joints: at least one joint is needed')
+        if self.joint_types and (len(self.joint_types) != n or any(t not in JOINT_TYPES for t in self.joint_types)):
+            raise InputError(f'joint_types: expected {n} of {JOINT_TYPES}, got {list(self.joint_types)}')
+        for key in ('zero_reference', 'amplitudes', 'fractions'):
+            v = getattr(self, key)
+            if not np.isfinite(v).all():
+                raise InputError(f'{key}: expected a list of finite numbers, got {list(v)}')
+            if key != 'fractions' and v and len(v) != n:
+                raise InputError(f'{key}: expected {n} values (one per joint) or an empty list, got {list(v)}')
+        if any(a == 0 for a in self.amplitudes):
+            raise InputError('amplitudes: a trial amplitude of 0 would not move the joint')
+        if not self.fractions or any(f == 0 for f in self.fractions):
+            raise InputError(f'fractions: expected non-zero values, got {list(self.fractions)}')
+
+    @property
+    def kinds(self) -> list:
+        """The joint types, all revolute unless given."""
+        return list(self.joint_types) or ['revolute'] * len(self.joints)
+
+
+#: the settings classes the node's parameters are declared from
+SETTINGS = (CalibratorSettings,)
+#: values of config/calibrator_node.yaml that differ from the declared defaults on purpose, and why
+CONFIG_OVERRIDES = {
+    'amplitudes': "half the paper's trial motions: they keep the markers of the simulated rig in view",
+    'fractions': 'the multi-angle protocol',
+    'move_duration': 'the simulated arm reaches a trial pose within 1.5 s',
 }
-
-
-def _list(value) -> list:
-    """A list parameter's value (an empty YAML list arrives as an empty byte array)."""
-    if value is None or isinstance(value, (bytes, bytearray)):
-        return list(value or [])
-    return list(value)
 
 
 def _values_text(values, unit) -> str:
@@ -131,15 +165,8 @@ class CalibratorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        self.declare_parameter('joints', DEFAULT_JOINTS, descriptor(
-            'joint names (as on /joint_states and the trajectory controller), in model order', read_only=True,
-            type=ParameterType.PARAMETER_STRING_ARRAY))
-        for name, (default, text, value_range) in PARAMETERS.items():
-            # empty list defaults would be typed byte arrays: lists are typed dynamically, checked below
-            kw = {'dynamic_typing': True} if isinstance(default, list) else {}
-            self.declare_parameter(name, default, descriptor(text, value_range, read_only=name == 'model_path', **kw))
-        self._check(self._values({}))          # bad start-up parameters: InputError, no node
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.parameters = NodeParameters(self, SETTINGS, apply=self._apply_settings)
+        self.settings = self.parameters.get(CalibratorSettings)     # bad start-up parameters: no node
         self._positions: dict = {}
         self._velocities: dict = {}
         self._acq: Acquisition | None = None
@@ -161,7 +188,7 @@ class CalibratorNode(Node):
         self.create_service(Trigger, '~/acquire', self._on_acquire, callback_group=MutuallyExclusiveCallbackGroup())
         self.create_timer(0.05, self._on_timer)
 
-        path = self.get_parameter('model_path').value
+        path = self.settings.model_path
         if path and Path(path).is_file():
             try:
                 self.model = ProjectiveModel.load(path)
@@ -173,43 +200,13 @@ class CalibratorNode(Node):
 
     # -- parameters -------------------------------------------------------------------------
     def _joint_names(self):
-        return list(self.get_parameter('joints').value)
+        return list(self.settings.joints)
 
-    def _values(self, overrides: dict) -> dict:
-        names = ['joints', *PARAMETERS]
-        return {n: overrides[n] if n in overrides else self.get_parameter(n).value for n in names}
-
-    @staticmethod
-    def _check(values: dict):
-        n = len(values['joints'])
-        if n == 0:
-            raise InputError('joints: at least one joint is needed')
-        types = _list(values['joint_types'])
-        if types and (len(types) != n or any(t not in JOINT_TYPES for t in types)):
-            raise InputError(f'joint_types: expected {n} of {JOINT_TYPES}, got {types}')
-        for key in ('zero_reference', 'amplitudes', 'fractions'):
-            v = _list(values[key])
-            if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in v):
-                raise InputError(f'{key}: expected a list of finite numbers, got {v}')
-            if key != 'fractions' and v and len(v) != n:
-                raise InputError(f'{key}: expected {n} values (one per joint) or an empty list, got {v}')
-        if any(a == 0 for a in _list(values['amplitudes'])):
-            raise InputError('amplitudes: a trial amplitude of 0 would not move the joint')
-        fr = _list(values['fractions'])
-        if not fr or any(f == 0 for f in fr):
-            raise InputError(f'fractions: expected non-zero values, got {fr}')
-
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        changes = {p.name: p.value for p in params}
-        try:
-            self._check(self._values(changes))
-        except InputError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        return SetParametersResult(successful=True)
+    def _apply_settings(self, values: dict, changed: dict) -> None:
+        self.settings = values[CalibratorSettings]      # read by the next acquisition
 
     def _kinds(self):
-        types = _list(self.get_parameter('joint_types').value)
-        return types if types else ['revolute'] * len(self._joint_names())
+        return self.settings.kinds
 
     # -- inputs -----------------------------------------------------------------------------
     def _on_joint_states(self, msg: JointState):
@@ -278,10 +275,11 @@ class CalibratorNode(Node):
             return response
         names = self._joint_names()
         q_now, _ = self._measured()
-        q0 = [float(x) for x in _list(self.get_parameter('zero_reference').value)]
+        st = self.settings
+        q0 = list(st.zero_reference)
         if not q0:
             if q_now is None:   # just started (discovery): wait for a reading rather than fail at once
-                q_now = await self._wait_for_joint_states(float(self.get_parameter('pose_timeout').value))
+                q_now = await self._wait_for_joint_states(st.pose_timeout)
             if q_now is None:
                 response.success = False
                 response.message = f'acquire: no {JOINT_STATES_TOPIC} for {names} yet (needed for the zero reference)'
@@ -289,18 +287,14 @@ class CalibratorNode(Node):
                 return response
             q0 = q_now.tolist()
         kinds = self._kinds()
-        amp = [float(x) for x in _list(self.get_parameter('amplitudes').value)] or default_amplitudes(kinds).tolist()
-        poses = trial_poses(q0, kinds, amp, [float(x) for x in _list(self.get_parameter('fractions').value)],
-                            bool(self.get_parameter('return_to_zero').value))
+        amp = list(st.amplitudes) or default_amplitudes(kinds).tolist()
+        poses = trial_poses(q0, kinds, amp, list(st.fractions), st.return_to_zero)
         settings = AcquisitionSettings(
-            frames_per_pose=int(self.get_parameter('frames_per_pose').value),
-            position_tol=float(self.get_parameter('position_tol').value),
-            velocity_tol=float(self.get_parameter('velocity_tol').value),
-            settle_samples=int(self.get_parameter('settle_samples').value),
-            pose_timeout=float(self.get_parameter('pose_timeout').value),
+            frames_per_pose=st.frames_per_pose, position_tol=st.position_tol, velocity_tol=st.velocity_tol,
+            settle_samples=st.settle_samples, pose_timeout=st.pose_timeout,
             # an arm still for settle_samples readings this long after the command is measured where it
             # stopped (held at a joint limit, say): the encoders, not the targets, are the measurement
-            blocked_after=float(self.get_parameter('move_duration').value) + 1.0)
+            blocked_after=st.move_duration + 1.0)
         self._future = Future()
         self._acq = Acquisition(list(zip(names, kinds)), q0, poses, settings, time.monotonic())
         self._sent_serial = 0
@@ -324,7 +318,7 @@ class CalibratorNode(Node):
         point = JointTrajectoryPoint()
         point.positions = [float(x) for x in target]
         point.velocities = [0.0] * len(target)
-        d = float(self.get_parameter('move_duration').value)
+        d = self.settings.move_duration
         point.time_from_start = Duration(sec=int(d), nanosec=round((d - int(d)) * 1e9))
         traj.points = [point]
         self.trajectory_pub.publish(traj)
@@ -350,7 +344,7 @@ class CalibratorNode(Node):
                 self._send(acq.zero_reference)          # leave the arm at the zero reference
                 self._finish(False, f'acquisition failed (arm sent back to the zero reference): {exc}')
                 return
-            path = self.get_parameter('observations_path').value
+            path = self.settings.observations_path
             if path:
                 try:
                     obs.save(path)
@@ -379,7 +373,7 @@ class CalibratorNode(Node):
             self._finish(False, f'calibration failed, previous model kept: {result}')
             return
         model = result.model            # marker_ids: the tracker's, through the observations
-        path = self.get_parameter('model_path').value
+        path = self.settings.model_path
         if path:
             try:
                 model.save(path)
@@ -416,23 +410,8 @@ class CalibratorNode(Node):
         self.status_pub.publish(status)
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = CalibratorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ProjectiveServoError, InvalidParameterValueException, InvalidParameterTypeException) as exc:
-        print(f'calibrator_node: {exc}', file=sys.stderr)
-        code = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+def main(args=None) -> int:
+    return run_node(CalibratorNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':

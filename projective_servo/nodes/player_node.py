@@ -16,24 +16,20 @@ from __future__ import annotations
 import importlib
 import threading
 import time
+from dataclasses import dataclass
 
-import rclpy
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    ParameterDescriptor,
-    ParameterType,
-    SetParametersResult,
-)
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from .. import topics
 from ..bag.reader import BagReader
 from ..errors import BagError
+from ..settings import setting
+from .parameters import NodeParameters
+from .running import run_node
 
-__all__ = ['COMMAND_TOPICS', 'PlayerNode', 'main', 'offer_qos', 'playback_topics']
+__all__ = ['COMMAND_TOPICS', 'CONFIG_OVERRIDES', 'SETTINGS', 'PlayerNode', 'PlayerSettings', 'main', 'offer_qos',
+           'playback_topics']
 
 #: topics that command the robot: not replayed unless named in ``replay_command_topics``
 COMMAND_TOPICS = topics.COMMAND_TOPICS
@@ -70,63 +66,62 @@ def _message_class(msgtype: str):
     return getattr(importlib.import_module(f'{pkg}.{ns}'), name)
 
 
+@dataclass(frozen=True)
+class PlayerSettings:
+    """The player's settings (each one ROS parameter; see projective_servo.settings)."""
+
+    bag: str = setting('', 'bag directory (or .mcap file) to play (required)', read_only=True)
+    rate: float = setting(1.0, 'playback speed factor (2 = twice as fast)', range=(0.01, 100.0))
+    loop: bool = setting(False, 'play again from the start')
+    publish_clock: bool = setting(False, "publish /clock from the bag time (the messages' receive times)",
+                                  read_only=True)
+    clock_frequency: float = setting(100.0, '/clock messages per second of wall time while waiting between '
+                                     'messages', range=(1.0, 1000.0), read_only=True)
+    topics: tuple = setting((), 'topics to play; [] = all (commands excepted)', kind='str[]', read_only=True)
+    exclude_topics: tuple = setting((), 'topics not to play', kind='str[]', read_only=True)
+    replay_command_topics: tuple = setting((), 'command topics that may be replayed (dangerous on a live robot): '
+                                           + ', '.join(COMMAND_TOPICS), kind='str[]', read_only=True)
+    wait_for_subscribers: bool = setting(False, 'wait until every played topic has a subscriber before starting',
+                                         read_only=True)
+    wait_timeout: float = setting(10.0, 'seconds to wait for subscribers at most (0 = forever)',
+                                  range=(0.0, 3600.0), read_only=True)
+    start_delay: float = setting(0.0, 'seconds to wait before the first message', range=(0.0, 3600.0),
+                                 read_only=True)
+    exit_when_done: bool = setting(True, 'shut the node down after the last message (without loop)',
+                                   read_only=True)
+
+
+#: the settings classes the node's parameters are declared from
+SETTINGS = (PlayerSettings,)
+#: values of config/player_node.yaml that differ from the declared defaults on purpose (none)
+CONFIG_OVERRIDES: dict = {}
+
+
 class PlayerNode(Node):
     """Replays a bag onto the graph; see the module docstring."""
 
     def __init__(self, **kwargs):
         super().__init__('bag_player', **kwargs)
-        arr = ParameterType.PARAMETER_STRING_ARRAY
-        self.declare_parameter('bag', '', ParameterDescriptor(
-            description='bag directory (or .mcap file) to play', read_only=True))
-        self.declare_parameter('rate', 1.0, ParameterDescriptor(
-            description='playback speed factor (2 = twice as fast)',
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=100.0)]))
-        self.declare_parameter('loop', False, ParameterDescriptor(description='play again from the start'))
-        self.declare_parameter('publish_clock', False, ParameterDescriptor(
-            description='publish /clock from the bag time (the messages\' receive times)', read_only=True))
-        self.declare_parameter('clock_frequency', 100.0, ParameterDescriptor(
-            description='/clock messages per second of wall time while waiting between messages',
-            read_only=True, floating_point_range=[FloatingPointRange(from_value=1.0, to_value=1000.0)]))
-        self.declare_parameter('topics', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-            type=arr, read_only=True, description='topics to play; empty = all (commands excepted)'))
-        self.declare_parameter('exclude_topics', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-            type=arr, read_only=True, description='topics not to play'))
-        self.declare_parameter('replay_command_topics', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-            type=arr, read_only=True,
-            description='command topics that may be replayed (dangerous on a live robot): '
-                        + ', '.join(COMMAND_TOPICS)))
-        self.declare_parameter('wait_for_subscribers', False, ParameterDescriptor(
-            description='wait until every played topic has a subscriber before starting', read_only=True))
-        self.declare_parameter('wait_timeout', 10.0, ParameterDescriptor(
-            description='seconds to wait for subscribers at most (0 = forever)', read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)]))
-        self.declare_parameter('start_delay', 0.0, ParameterDescriptor(
-            description='seconds to wait before the first message', read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)]))
-        self.declare_parameter('exit_when_done', True, ParameterDescriptor(
-            description='shut the node down after the last message (without loop)', read_only=True))
-        self.add_on_set_parameters_callback(self._validate)
-
-        path = self.get_parameter('bag').value
+        self.parameters = NodeParameters(self, SETTINGS, apply=self._apply_settings)
+        self.settings = settings = self.parameters.get(PlayerSettings)
+        path = settings.bag
         if not path:
             raise BagError('parameter bag is empty: name the bag directory to play')
         self.reader = BagReader(path)
         info = self.reader.info
         for problem in info.problems:
             self.get_logger().warning(problem)
-        self.rate = float(self.get_parameter('rate').value)
-        self.loop = bool(self.get_parameter('loop').value)
-        include = self._string_list('topics')
+        include = [t for t in settings.topics if t]
+        exclude = [t for t in settings.exclude_topics if t]
         missing = [t for t in include if t not in info.topics]
         if missing:
             self.get_logger().warning(f'topics not in the bag: {missing}')
-        self.topics = playback_topics(info.topics, include, self._string_list('exclude_topics'),
-                                      self._string_list('replay_command_topics'))
-        if self.get_parameter('publish_clock').value and '/clock' in self.topics:
+        self.topics = playback_topics(info.topics, include, exclude, settings.replay_command_topics)
+        if settings.publish_clock and '/clock' in self.topics:
             self.topics.remove('/clock')  # one clock only: the player's, from the bag time
             self.get_logger().info('publish_clock: the recorded /clock is not replayed')
         held_back = [t for t in info.topics if t in COMMAND_TOPICS and t not in self.topics
-                     and t not in self._string_list('exclude_topics')]
+                     and t not in exclude]
         if held_back:
             self.get_logger().info(f'not replaying command topics {held_back} '
                                    '(name them in replay_command_topics to replay them)')
@@ -141,7 +136,7 @@ class PlayerNode(Node):
             self._publishers_by_topic[topic] = self.create_publisher(cls, topic, offer_qos(t.offered_qos_profiles))
         self._clock_pub = None
         self._last_clock = None
-        if self.get_parameter('publish_clock').value:
+        if settings.publish_clock:
             from rosgraph_msgs.msg import Clock
             self._clock_cls = Clock
             self._clock_pub = self.create_publisher(Clock, '/clock', 10)
@@ -153,23 +148,25 @@ class PlayerNode(Node):
                                f'{info.duration_s:.1f} s) at rate {self.rate}: {sorted(self._publishers_by_topic)}')
         self._thread.start()
 
-    def _string_list(self, name: str) -> list[str]:
-        param = self.get_parameter_or(name, Parameter(name, Parameter.Type.STRING_ARRAY, []))
-        return [s for s in (param.value or []) if s]
+    @property
+    def rate(self) -> float:
+        return self.settings.rate
 
-    def _validate(self, params) -> SetParametersResult:
-        for p in params:
-            if p.name == 'rate':
-                if not (p.value and p.value > 0):
-                    return SetParametersResult(successful=False, reason='rate must be > 0')
-                self.rate = float(p.value)
-            if p.name == 'loop':
-                self.loop = bool(p.value)
-        return SetParametersResult(successful=True)
+    @property
+    def loop(self) -> bool:
+        return self.settings.loop
+
+    @property
+    def finished(self) -> bool:
+        """run_node ends the node once this is true: played to the end, with ``exit_when_done``."""
+        return self.settings.exit_when_done and self.done.is_set()
+
+    def _apply_settings(self, values: dict, changed: dict) -> None:
+        self.settings = values[PlayerSettings]      # rate and loop: read by the playback thread
 
     # -- playback ----------------------------------------------------------------------------
     def _wait_for_subscribers(self) -> None:
-        timeout = float(self.get_parameter('wait_timeout').value)
+        timeout = self.settings.wait_timeout
         deadline = time.monotonic() + timeout if timeout > 0 else float('inf')
         while not self._stop.is_set():
             lonely = [t for t, p in self._publishers_by_topic.items() if p.get_subscription_count() == 0]
@@ -192,7 +189,7 @@ class PlayerNode(Node):
 
     def _sleep_until(self, wall_target: float, bag_at) -> bool:
         """Sleep until ``wall_target`` (monotonic s), publishing /clock meanwhile; False if stopped."""
-        period = 1.0 / float(self.get_parameter('clock_frequency').value)
+        period = 1.0 / self.settings.clock_frequency
         while True:
             now = time.monotonic()
             if now >= wall_target:
@@ -204,9 +201,9 @@ class PlayerNode(Node):
 
     def _play(self) -> None:
         try:
-            if self.get_parameter('wait_for_subscribers').value:
+            if self.settings.wait_for_subscribers:
                 self._wait_for_subscribers()
-            if self._stop.wait(float(self.get_parameter('start_delay').value)):
+            if self._stop.wait(self.settings.start_delay):
                 return
             topics = list(self._publishers_by_topic)
             while not self._stop.is_set():
@@ -232,35 +229,25 @@ class PlayerNode(Node):
             self.get_logger().error(f'playback stopped: {exc}')
         finally:
             self.done.set()
-            self.get_logger().info(f'playback finished: {self.published} messages published')
+            if self._stop.is_set():
+                self.get_logger().info(f'playback interrupted: {self.published} of {self.reader.info.message_count} '
+                                       'messages published')
+            else:
+                self.get_logger().info(f'playback finished: {self.published} messages published')
 
     def stop(self) -> None:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(5.0)
 
+    def destroy_node(self):
+        self.stop()             # before the publishers go: the playback thread says how far it got
+        return super().destroy_node()
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PlayerNode()
-        exit_when_done = node.get_parameter('exit_when_done').value
-        while rclpy.ok():
-            rclpy.spin_once(node, timeout_sec=0.1)
-            if exit_when_done and node.done.is_set():
-                break
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except BagError as exc:
-        print(f'[bag_player] error: {exc}', flush=True)
-        raise SystemExit(2) from None
-    finally:
-        if node is not None:
-            node.stop()
-            node.destroy_node()
-        rclpy.try_shutdown()
+
+def main(args=None) -> int:
+    return run_node(PlayerNode, 'bag_player', args)
 
 
 if __name__ == '__main__':
-    main()
+    raise SystemExit(main())

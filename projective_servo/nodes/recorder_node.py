@@ -19,26 +19,21 @@ from __future__ import annotations
 import importlib
 import os
 import time
+from dataclasses import dataclass
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    ParameterType,
-    SetParametersResult,
-)
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from ..bag.msgdefs import UnknownTypeError
 from ..bag.writer import BagWriter, QueuedBagWriter, qos_profile
 from ..errors import BagError
+from ..settings import setting
+from .parameters import NodeParameters
+from .running import run_node
 
-__all__ = ['RecorderNode', 'default_bag_name', 'main', 'offered_profile']
+__all__ = ['CONFIG_OVERRIDES', 'SETTINGS', 'RecorderNode', 'RecorderSettings', 'default_bag_name', 'main',
+           'offered_profile']
 
 
 def default_bag_name() -> str:
@@ -60,86 +55,85 @@ def _message_class(msgtype: str):
     return getattr(importlib.import_module(f'{pkg}.{ns}'), name)
 
 
+COMPRESSIONS = ('zstd', 'lz4', 'none')
+
+
+@dataclass(frozen=True)
+class RecorderSettings:
+    """The recorder's settings (each one ROS parameter; see projective_servo.settings)."""
+
+    output: str = setting('', 'bag directory to create (must not exist); empty = rosbag2_<date-time> in the '
+                          'working directory', read_only=True)
+    topics: tuple = setting((), 'topics to record; [] = every topic on the graph (new ones picked up)',
+                            kind='str[]', read_only=True)
+    exclude_topics: tuple = setting((), 'topics never recorded', kind='str[]', read_only=True)
+    discovery_period: float = setting(0.5, 'seconds between looks at the graph for new topics/publishers',
+                                      range=(0.05, 60.0))
+    status_period: float = setting(1.0, 'seconds between ~/status messages', range=(0.05, 60.0))
+    chunk_size: int = setting(786432, 'uncompressed MCAP chunk size in bytes', range=(4096, 2 ** 30),
+                              read_only=True)
+    compression: str = setting('zstd', 'chunk compression: zstd, lz4 or none', read_only=True)
+    max_queue_bytes: int = setting(512 * 2 ** 20, 'bytes waiting for the writer thread at most; beyond, messages '
+                                   'are dropped (and counted)', range=(2 ** 16, 2 ** 40), read_only=True)
+    max_queue_messages: int = setting(20000, 'messages waiting for the writer thread at most', range=(1, 10 ** 7),
+                                      read_only=True)
+    flush_period: float = setting(1.0, 'seconds after which a partly filled chunk is written out anyway (bounds '
+                                  'what a crash can lose); 0 = only full chunks', range=(0.0, 3600.0),
+                                  read_only=True)
+    qos_depth: int = setting(100, 'history depth of the recording subscriptions', range=(1, 10000),
+                             read_only=True)
+
+    def __post_init__(self):
+        if self.compression not in COMPRESSIONS:
+            raise BagError(f'compression: expected zstd, lz4 or none, got {self.compression!r}')
+
+
+#: the settings classes the node's parameters are declared from
+SETTINGS = (RecorderSettings,)
+#: values of config/recorder_node.yaml that differ from the declared defaults on purpose (none)
+CONFIG_OVERRIDES: dict = {}
+
+
 class RecorderNode(Node):
     """Records topics into a rosbag2 MCAP bag; see the module docstring."""
 
     def __init__(self, **kwargs):
         super().__init__('bag_recorder', **kwargs)
-        string_array = ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY)
-        self.declare_parameter('output', '', ParameterDescriptor(
-            description='bag directory to create (must not exist); empty = rosbag2_<date-time> in the '
-                        'working directory', read_only=True))
-        self.declare_parameter('topics', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-            type=string_array.type, read_only=True,
-            description='topics to record; empty = every topic on the graph (new ones picked up)'))
-        self.declare_parameter('exclude_topics', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-            type=string_array.type, read_only=True, description='topics never recorded'))
-        self.declare_parameter('discovery_period', 0.5, ParameterDescriptor(
-            description='seconds between looks at the graph for new topics/publishers',
-            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
-        self.declare_parameter('status_period', 1.0, ParameterDescriptor(
-            description='seconds between ~/status messages',
-            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
-        self.declare_parameter('chunk_size', 786432, ParameterDescriptor(
-            description='uncompressed MCAP chunk size in bytes', read_only=True,
-            integer_range=[IntegerRange(from_value=4096, to_value=2**30)]))
-        self.declare_parameter('compression', 'zstd', ParameterDescriptor(
-            description='chunk compression: zstd, lz4 or none', read_only=True))
-        self.declare_parameter('max_queue_bytes', 512 * 2**20, ParameterDescriptor(
-            description='bytes waiting for the writer thread at most; beyond, messages are dropped '
-                        '(and counted)', read_only=True,
-            integer_range=[IntegerRange(from_value=2**16, to_value=2**40)]))
-        self.declare_parameter('max_queue_messages', 20000, ParameterDescriptor(
-            description='messages waiting for the writer thread at most', read_only=True,
-            integer_range=[IntegerRange(from_value=1, to_value=10**7)]))
-        self.declare_parameter('flush_period', 1.0, ParameterDescriptor(
-            description='seconds after which a partly filled chunk is written out anyway (bounds what '
-                        'a crash can lose); 0 = only full chunks', read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)]))
-        self.declare_parameter('qos_depth', 100, ParameterDescriptor(
-            description='history depth of the recording subscriptions', read_only=True,
-            integer_range=[IntegerRange(from_value=1, to_value=10000)]))
-        self.add_on_set_parameters_callback(self._validate)
-
-        compression = self.get_parameter('compression').value
-        if compression not in ('zstd', 'lz4', 'none'):
-            raise BagError(f'parameter compression={compression!r}: expected zstd, lz4 or none')
-        output = self.get_parameter('output').value or default_bag_name()
-        self.topics = [self._resolve(t) for t in self._string_list('topics')]
-        self.exclude = {self._resolve(t) for t in self._string_list('exclude_topics')}
-        writer = BagWriter(output, chunk_size=self.get_parameter('chunk_size').value,
-                           compression=compression)
-        self.bag = QueuedBagWriter(writer, max_queue_bytes=self.get_parameter('max_queue_bytes').value,
-                                   max_queue_messages=self.get_parameter('max_queue_messages').value,
-                                   flush_period=self.get_parameter('flush_period').value)
+        self.parameters = NodeParameters(self, SETTINGS, apply=self._apply_settings)
+        self.settings = settings = self.parameters.get(RecorderSettings)
+        output = settings.output or default_bag_name()
+        self.topics = [self._resolve(t) for t in settings.topics if t]
+        self.exclude = {self._resolve(t) for t in settings.exclude_topics if t}
+        writer = BagWriter(output, chunk_size=settings.chunk_size, compression=settings.compression)
+        self.bag = QueuedBagWriter(writer, max_queue_bytes=settings.max_queue_bytes,
+                                   max_queue_messages=settings.max_queue_messages,
+                                   flush_period=settings.flush_period)
         self.bag_path = writer.path
         self._recording: dict[str, object] = {}
         self._skipped: dict[str, str] = {}
         self._status_pub = self.create_publisher(DiagnosticStatus, '~/status', 10)
-        self._discovery = self.create_timer(self.get_parameter('discovery_period').value, self.discover)
-        self._status_timer = self.create_timer(self.get_parameter('status_period').value,
-                                               self.publish_status)
+        self._discovery = self.create_timer(settings.discovery_period, self.discover)
+        self._status_timer = self.create_timer(settings.status_period, self.publish_status)
         self._finished = False
         self.get_logger().info(f'recording {"all topics" if not self.topics else self.topics} '
                                f'into {os.path.abspath(self.bag_path)}')
         self.discover()
 
     # -- parameters --------------------------------------------------------------------------
-    def _string_list(self, name: str) -> list[str]:
-        param = self.get_parameter_or(name, Parameter(name, Parameter.Type.STRING_ARRAY, []))
-        return [s for s in (param.value or []) if s]
+    def _apply_settings(self, values: dict, changed: dict) -> None:
+        self.settings = values[RecorderSettings]
+        if 'discovery_period' in changed[RecorderSettings]:
+            self.destroy_timer(self._discovery)
+            self._discovery = self.create_timer(self.settings.discovery_period, self.discover)
+        if 'status_period' in changed[RecorderSettings]:
+            self.destroy_timer(self._status_timer)
+            self._status_timer = self.create_timer(self.settings.status_period, self.publish_status)
 
     def _resolve(self, topic: str) -> str:
         try:
             return self.resolve_topic_name(topic)
         except Exception:  # noqa: BLE001 - an unresolvable name: keep it absolute as given
             return topic if topic.startswith('/') else '/' + topic
-
-    def _validate(self, params) -> SetParametersResult:
-        for p in params:
-            if p.name in ('discovery_period', 'status_period') and not (p.value and p.value > 0):
-                return SetParametersResult(successful=False, reason=f'{p.name} must be > 0')
-        return SetParametersResult(successful=True)
 
     # -- discovery and recording -------------------------------------------------------------
     def _wanted(self, topic: str) -> bool:
@@ -187,7 +181,7 @@ class RecorderNode(Node):
             return
         reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers)
         latched = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers)
-        qos = QoSProfile(depth=self.get_parameter('qos_depth').value,
+        qos = QoSProfile(depth=self.settings.qos_depth,
                          reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
         put, clock = self.bag.put, self.get_clock()
@@ -232,6 +226,10 @@ class RecorderNode(Node):
         if not self._finished:
             self._status_pub.publish(self.status())
 
+    def destroy_node(self):
+        self.finish()           # the bag is closed whatever ended the node
+        return super().destroy_node()
+
     def finish(self) -> None:
         """Stop recording and close the bag (summary, index, metadata.yaml). Idempotent."""
         if self._finished:
@@ -260,23 +258,9 @@ class RecorderNode(Node):
               + (f' ({per_topic})' if drops else ''), flush=True)
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RecorderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except BagError as exc:
-        print(f'[bag_recorder] error: {exc}', flush=True)
-        raise SystemExit(2) from None
-    finally:
-        if node is not None:
-            node.finish()
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    return run_node(RecorderNode, 'bag_recorder', args)
 
 
 if __name__ == '__main__':
-    main()
+    raise SystemExit(main())

@@ -24,9 +24,10 @@ from trajectory_msgs.msg import JointTrajectory
 from projective_servo.calibration import calibrate, default_amplitudes, paper_protocol
 from projective_servo.features import StereoFeatures
 from projective_servo.model import ProjectiveModel
-from projective_servo.nodes.calibrator_node import PARAMETERS, CalibratorNode
+from projective_servo.nodes.calibrator_node import SETTINGS, CalibratorNode
 from projective_servo.nodes.conversions import features_to_msg
 from projective_servo.observations import Observations
+from projective_servo.settings import settings_of
 from projective_servo.testing import spin_until
 from sim_bridge.testing.scenes import held_out_rms, puma_scene
 
@@ -85,7 +86,7 @@ def test_declared_defaults(ros_context):
     try:
         assert node.get_parameter('fractions').value == [1.0]
         assert node.get_parameter('frames_per_pose').value == 5
-        for name in PARAMETERS:
+        for name in (s.name for schema in SETTINGS for s in settings_of(schema)):
             assert node.describe_parameter(name).description
         # invalid values are refused by the validation callback
         assert not node.set_parameters([Parameter('fractions', value=[0.0])])[0].successful

@@ -21,6 +21,10 @@ from projective_servo.settings import SettingError, build, setting, settings_of
 NODES = {
     'servo_node': ('projective_servo.nodes.servo_node', 'servo'),
     'tracker_node': ('projective_servo.nodes.tracker_node', 'feature_tracker'),
+    'calibrator_node': ('projective_servo.nodes.calibrator_node', 'calibrator'),
+    'recorder_node': ('projective_servo.nodes.recorder_node', 'bag_recorder'),
+    'player_node': ('projective_servo.nodes.player_node', 'bag_player'),
+    'sim_node': ('sim_bridge.sim_node', 'stereo_arm_sim'),
 }
 JOINTS = ('a', 'b', 'c')
 
