@@ -230,22 +230,10 @@ def fundamental_matrix(x_left, x_right, *, ransac_threshold: float = 1.0, max_it
         raise InputError(f'max_iterations must be >= 1, got {max_iterations}')
     rng = np.random.default_rng(0 if rng is None else rng)
 
-    n_total = x_left.shape[0]
-    finite = np.isfinite(x_left).all(axis=1) & np.isfinite(x_right).all(axis=1)
-    index = np.flatnonzero(finite)
+    index, data = _normalized(x_left, x_right)
     n = index.size
-    if n < 8:
-        raise InputError(f'fundamental_matrix needs at least 8 finite correspondences, got {n} '
-                         f'(of {n_total} rows; rows with NaN are dropped)')
-    xl = homogeneous(x_left[index])
-    xr = homogeneous(x_right[index])
-    Tl, Tr = _hartley(xl[:, :2]), _hartley(xr[:, :2])
-    xl_n, xr_n = xl @ Tl.T, xr @ Tr.T
-    # A configuration that is degenerate as a whole stays so for every subset.
-    _eight_point(xl_n, xr_n, 'fundamental_matrix')
-
+    xl, xr, Tl, Tr = data.xl, data.xr, data.Tl, data.Tr
     t2 = float(ransac_threshold) ** 2
-    data = _Normalized(xl, xr, xl_n, xr_n, Tl, Tr)
     F = _ransac(data, t2, int(max_iterations), rng)
     F, inl = _refit_on_inliers(data, F, t2)
     if inl.sum() < 8:
@@ -262,7 +250,7 @@ def fundamental_matrix(x_left, x_right, *, ransac_threshold: float = 1.0, max_it
 
     F = _normalize_F(F)
     d = np.abs(_sampson_signed(F, xl[inl], xr[inl]))
-    mask = np.zeros(n_total, dtype=bool)
+    mask = np.zeros(x_left.shape[0], dtype=bool)
     mask[index[inl]] = True
     F.setflags(write=False)
     mask.setflags(write=False)
@@ -283,6 +271,22 @@ class _Normalized:
 
     def to_pixels(self, Fn: np.ndarray) -> np.ndarray:
         return self.Tr.T @ Fn @ self.Tl
+
+
+def _normalized(x_left: np.ndarray, x_right: np.ndarray):
+    """The finite correspondences (their row indices) Hartley-normalized; refuses fewer than 8 and a
+    degenerate configuration (which stays degenerate for every subset)."""
+    finite = np.isfinite(x_left).all(axis=1) & np.isfinite(x_right).all(axis=1)
+    index = np.flatnonzero(finite)
+    if index.size < 8:
+        raise InputError(f'fundamental_matrix needs at least 8 finite correspondences, got {index.size} '
+                         f'(of {x_left.shape[0]} rows; rows with NaN are dropped)')
+    xl = homogeneous(x_left[index])
+    xr = homogeneous(x_right[index])
+    Tl, Tr = _hartley(xl[:, :2]), _hartley(xr[:, :2])
+    data = _Normalized(xl, xr, xl @ Tl.T, xr @ Tr.T, Tl, Tr)
+    _eight_point(data.xl_n, data.xr_n, 'fundamental_matrix')
+    return index, data
 
 
 def _ransac(data: _Normalized, t2: float, max_iterations: int, rng: np.random.Generator) -> np.ndarray:

@@ -22,6 +22,7 @@ Examples
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import logm
 
 from .displacement import normalize_displacement
 from .errors import DegenerateError, InputError
@@ -175,18 +176,24 @@ def ptrans_log(H: np.ndarray, tau: float) -> np.ndarray:
 
 
 def joint_log(H: np.ndarray, q: float, kind: str) -> np.ndarray:
-    """The generator ``G`` of a joint from one trial displacement ``H = exp(q G)``.
+    """The generator ``G`` of a joint from one trial displacement ``H = exp(q G)`` (eq. 27 generalized).
 
-    For a revolute joint the angle of ``H`` (eq. 21) is not trusted (ERRATA): the encoder's
-    ``q`` only orients the unit generator, ``G = sign(q) * prot_log(H)[0]``. For a prismatic joint
-    ``G = (H - I) / q``.
+    ``H`` is normalized (eq. 12). For a revolute joint ``G = log(H) / q``, the real part of the
+    principal matrix logarithm over the encoder's displacement (ERRATA: unlike the angle of eq. 21,
+    the logarithm also gives a usable start from a noisy H that is not exactly a p-rotation); for a
+    prismatic joint ``G = (H - I) / q`` (:func:`ptrans_log`).
+
+    Examples
+    --------
+    >>> G = prot_generator(np.eye(4))
+    >>> bool(np.allclose(joint_log(prot_exp(G, -0.4), -0.4, REVOLUTE), G))
+    True
     """
     q = float(q)
     if kind == REVOLUTE:
-        if abs(q) < 1e-12:
-            raise DegenerateError('joint_log: the revolute trial displacement is zero')
-        G, _ = prot_log(H)
-        return np.sign(q) * G
+        if not np.isfinite(q) or abs(q) < 1e-12:
+            raise DegenerateError(f'joint_log: the revolute trial displacement {q} is zero or not finite')
+        return np.real(logm(normalize_displacement(_check_matrix('H', H)))) / q
     if kind == PRISMATIC:
         return ptrans_log(H, q)
     raise InputError(f'joint kind must be one of {JOINT_TYPES}, got {kind!r}')

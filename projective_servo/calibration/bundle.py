@@ -35,13 +35,14 @@ Solver (``scipy.optimize.least_squares``, measured on the 40-view, 7-marker PUMA
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import sparse
 from scipy.optimize import least_squares
 
-from ..joints import REVOLUTE
+from ..joints import REVOLUTE, prot_exp
+from ..projection import perspective_jacobian, project, skew
 
 __all__ = ['DEFAULT_METHOD', 'DEFAULT_TR_SOLVER', 'GAUGE_WEIGHT', 'LSMR_OPTIONS', 'RigState', 'bundle_adjust',
            'predict', 'residuals', 'twist_generators']
@@ -76,7 +77,6 @@ class RigState:
     axes: np.ndarray
     axis_points: np.ndarray
     X: np.ndarray
-    extra: dict = field(default_factory=dict)
 
     @property
     def n_joints(self) -> int:
@@ -112,6 +112,14 @@ class RigState:
                 out.axes[k] = scale * self.axes[k]
         return out.normalized()
 
+    def with_unit_prismatic(self) -> RigState:
+        """Prismatic joints carry the metre: the frame scaled so that their directions are unit
+        (unchanged when the chain has no prismatic joint, or only prismatic ones)."""
+        pris = [k for k, kind in enumerate(self.kinds) if kind != REVOLUTE]
+        if pris and len(pris) < self.n_joints:
+            return self.similarity(1.0 / np.median([np.linalg.norm(self.axes[k]) for k in pris]))
+        return self
+
     def centered(self) -> RigState:
         """The frame with the points' centroid at the origin and mean distance 1 to it."""
         c = self.X.mean(axis=0)
@@ -120,15 +128,7 @@ class RigState:
 
     def copy(self) -> RigState:
         return replace(self, Q_left=self.Q_left.copy(), Q_right=self.Q_right.copy(), axes=self.axes.copy(),
-                       axis_points=self.axis_points.copy(), X=self.X.copy(), extra=dict(self.extra))
-
-
-def _rodrigues(w, theta):
-    """Batched rotation matrices (..., 3, 3) about unit axes w (3,) by angles theta (...)."""
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    s = np.sin(theta)[..., None, None]
-    c = (1.0 - np.cos(theta))[..., None, None]
-    return np.eye(3) + s * K + c * (K @ K)
+                       axis_points=self.axis_points.copy(), X=self.X.copy())
 
 
 def twist_generators(state: RigState) -> np.ndarray:
@@ -136,8 +136,7 @@ def twist_generators(state: RigState) -> np.ndarray:
     G = np.zeros((state.n_joints, 4, 4))
     for k, kind in enumerate(state.kinds):
         if kind == REVOLUTE:
-            w = state.axes[k] / np.linalg.norm(state.axes[k])
-            K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+            K = skew(state.axes[k] / np.linalg.norm(state.axes[k]))
             G[k, :3, :3] = K
             G[k, :3, 3] = -K @ state.axis_points[k]
         else:
@@ -155,7 +154,7 @@ def _chain(state: RigState, dq: np.ndarray):
     for k in reversed(range(n)):
         if state.kinds[k] == REVOLUTE:
             w = state.axes[k] / np.linalg.norm(state.axes[k])
-            R[k] = _rodrigues(w, dq[:, k])
+            R[k] = prot_exp(skew(w), dq[:, k], check=False)        # Rodrigues (eq. 14)
             p = state.axis_points[k]
             Y[k] = np.einsum('vab,vnb->vna', R[k], Y[k + 1] - p) + p
         else:
@@ -172,11 +171,7 @@ def predict(state: RigState, dq: np.ndarray):
     """Predicted pixels ``(left, right)``, each (V, N, 2), for joint displacements dq (V, n)."""
     dq = np.atleast_2d(dq)
     Y, _, _ = _chain(state, dq)
-    out = []
-    for Q in (state.Q_left, state.Q_right):
-        m = Y[0] @ Q[:, :3].T + Q[:, 3]
-        out.append(m[..., :2] / m[..., 2:])
-    return out[0], out[1]
+    return project(state.Q_left, Y[0], check=False), project(state.Q_right, Y[0], check=False)
 
 
 class _Layout:
@@ -223,34 +218,9 @@ class _Layout:
                        axes=J[:, :3].copy(), axis_points=J[:, 3:].copy(), X=x[self.point:].reshape(-1, 3).copy())
 
 
-def _residuals_jacobian(state: RigState, layout: _Layout, dq, obs, mask, want_jac=True):
-    """Reprojection residuals (observed entries) + gauge rows, and their Jacobian (free columns).
-
-    obs : (V, N, 2, 2) pixels per view, marker, camera (left, right), coordinate.
-    mask : (V, N, 2) the marker is seen in that camera.
-    """
-    V, n = dq.shape
-    N = len(state.X)
-    Y, L, R = _chain(state, dq)
-    M = Y[0]
-    pred = np.empty((V, N, 2, 2))
-    Jp = np.empty((V, N, 2, 2, 3))
-    for c, Q in enumerate((state.Q_left, state.Q_right)):
-        m = M @ Q[:, :3].T + Q[:, 3]
-        inv = 1.0 / m[..., 2]
-        uv = m[..., :2] * inv[..., None]
-        pred[:, :, c] = uv
-        # d(uv)/dm = inv * [[1, 0, -u], [0, 1, -v]]
-        Jm = np.zeros((V, N, 2, 3))
-        Jm[..., 0, 0] = inv
-        Jm[..., 1, 1] = inv
-        Jm[..., :, 2] = -uv * inv[..., None]
-        Jp[:, :, c] = Jm @ Q[:, :3]
-        if want_jac and c == 0:
-            Jms = [Jm]
-        elif want_jac:
-            Jms.append(Jm)
-    r_obs = (pred - obs)[mask]            # (K, 2)
+def _gauge_rows(state: RigState, layout: _Layout):
+    """Residuals and rows (full columns) of the exact gauge constraints: unit revolute axes, axis
+    points at the foot of the perpendicular from the origin, unit-norm cameras."""
     gauge_r, gauge_rows = [], []
     g = GAUGE_WEIGHT
     for k in layout.free_joints:
@@ -277,74 +247,111 @@ def _residuals_jacobian(state: RigState, layout: _Layout, dq, obs, mask, want_ja
             row[12 * c:12 * c + 12] = g * Q.ravel() / nq
             gauge_r.append(g * (nq - 1.0))
             gauge_rows.append(row)
-    r = np.concatenate([r_obs.ravel(), np.asarray(gauge_r)])
+    return np.asarray(gauge_r), gauge_rows
+
+
+class _SparseBlocks:
+    """Triplets of the sparse Jacobian: the rows of observation (view, marker, camera) are 2 * its index."""
+
+    def __init__(self, mask: np.ndarray):
+        self.mask = mask
+        self.K = int(mask.sum())
+        self.row_of = np.full(mask.shape, -1)
+        self.row_of[mask] = np.arange(self.K)
+        self.rows: list = []
+        self.cols: list = []
+        self.vals: list = []
+
+    def add(self, values, col0, keep):
+        """values (V, N, 2, 2, w): d(u, v) of (view, marker, camera) w.r.t. the columns col0 + 0..w-1."""
+        keep = np.broadcast_to(keep, self.mask.shape) & self.mask
+        block = values[keep]                                   # (m, 2, w)
+        r0 = 2 * self.row_of[keep][:, None, None] + np.arange(2)[None, :, None]
+        c0 = np.broadcast_to(col0, self.mask.shape)[keep][:, None, None] + np.arange(block.shape[-1])[None, None, :]
+        self.rows.append(np.broadcast_to(r0, block.shape).ravel())
+        self.cols.append(np.broadcast_to(c0, block.shape).ravel())
+        self.vals.append(block.ravel())
+
+    def add_rows(self, first_row: int, rows: list):
+        """Dense rows (few non-zero columns each) appended after the observations."""
+        for i, row in enumerate(rows):
+            nz = np.flatnonzero(row)
+            self.rows.append(np.full(len(nz), first_row + i))
+            self.cols.append(nz)
+            self.vals.append(row[nz])
+
+    def matrix(self, layout: _Layout, n_rows: int) -> sparse.csr_matrix:
+        """The CSR matrix of the free columns."""
+        free_index = np.full(layout.size, -1)
+        free_index[layout.free] = np.arange(len(layout.free))
+        rows_a, cols_a, vals_a = (np.concatenate(x) if x else np.zeros(0) for x in (self.rows, self.cols, self.vals))
+        fc = free_index[cols_a.astype(int)]
+        keep = fc >= 0
+        return sparse.csr_matrix((vals_a[keep], (rows_a[keep].astype(int), fc[keep])),
+                                 shape=(n_rows, len(layout.free)))
+
+
+def _joint_block(state: RigState, k: int, dq, Y, L, R, Jp):
+    """d(u, v)/d(twist of joint k), (V, N, 2, 2, 6) revolute (axis, point) or (..., 3) prismatic."""
+    if state.kinds[k] != REVOLUTE:
+        dMdd = L[k] * dq[:, k, None, None]
+        return Jp @ dMdd[:, None, None]
+    u = state.axes[k]
+    nu = np.linalg.norm(u)
+    w = u / nu
+    p = state.axis_points[k]
+    Pn = (np.eye(3) - np.outer(w, w)) / nu
+    s = np.sin(dq[:, k])[:, None, None, None]
+    cc = (1.0 - np.cos(dq[:, k]))[:, None, None, None]
+    Z = Y[k + 1] - p                                   # (V, N, 3)
+    Zx = np.zeros(Z.shape + (3,))
+    Zx[..., 0, 1], Zx[..., 0, 2] = -Z[..., 2], Z[..., 1]
+    Zx[..., 1, 0], Zx[..., 1, 2] = Z[..., 2], -Z[..., 0]
+    Zx[..., 2, 0], Zx[..., 2, 1] = -Z[..., 1], Z[..., 0]
+    D = -s * Zx + cc * (w[:, None] * Z[..., None, :] + (Z @ w)[..., None, None] * np.eye(3))
+    dMdu = np.einsum('vab,vnbc,cd->vnad', L[k], D, Pn)  # (V, N, 3, 3)
+    dMdp = L[k] @ (np.eye(3) - R[k])                   # (V, 3, 3)
+    return np.concatenate([Jp @ dMdu[:, :, None], Jp @ dMdp[:, None, None]], axis=-1)
+
+
+def _residuals_jacobian(state: RigState, layout: _Layout, dq, obs, mask, want_jac=True):
+    """Reprojection residuals (observed entries) + gauge rows, and their Jacobian (free columns).
+
+    obs : (V, N, 2, 2) pixels per view, marker, camera (left, right), coordinate.
+    mask : (V, N, 2) the marker is seen in that camera.
+    """
+    V, n = dq.shape
+    N = len(state.X)
+    Y, L, R = _chain(state, dq)
+    M = Y[0]
+    pred = np.empty((V, N, 2, 2))
+    Jp = np.empty((V, N, 2, 2, 3))
+    Jms = []
+    for c, Q in enumerate((state.Q_left, state.Q_right)):
+        pred[:, :, c], Jm = perspective_jacobian(M @ Q[:, :3].T + Q[:, 3])      # eqs. 3, 45
+        Jp[:, :, c] = Jm @ Q[:, :3]
+        Jms.append(Jm)
+    gauge_r, gauge_rows = _gauge_rows(state, layout)
+    r = np.concatenate([(pred - obs)[mask].ravel(), gauge_r])
     if not want_jac:
         return r, None
 
     # the Jacobian block by block (sparse): an observation (view v, marker j, camera c) depends only
     # on camera c, on the joints that moved in view v (exp(0 T) = I has no derivative) and on X_j
-    K = int(mask.sum())
-    row_of = np.full((V, N, 2), -1)
-    row_of[mask] = np.arange(K)
-    rows, cols, vals = [], [], []
-
-    def add(values, col0, keep):
-        """values (V, N, 2, 2, w): d(u, v) of (view, marker, camera) w.r.t. the columns col0 + 0..w-1."""
-        keep = np.broadcast_to(keep, (V, N, 2)) & mask
-        block = values[keep]                                   # (m, 2, w)
-        r0 = 2 * row_of[keep][:, None, None] + np.arange(2)[None, :, None]
-        c0 = np.broadcast_to(col0, (V, N, 2))[keep][:, None, None] + np.arange(block.shape[-1])[None, None, :]
-        rows.append(np.broadcast_to(r0, block.shape).ravel())
-        cols.append(np.broadcast_to(c0, block.shape).ravel())
-        vals.append(block.ravel())
-
+    blocks = _SparseBlocks(mask)
     # cameras: d m_a / d Q_ab = Mh_b  ->  d(uv)_i/dQ_ab = Jm[i, a] * Mh_b
     if layout.free_cameras:
         Mh = np.concatenate([M, np.ones((V, N, 1))], axis=-1)
         Jc = np.stack([(Jm[..., :, :, None] * Mh[..., None, None, :]).reshape(V, N, 2, 12) for Jm in Jms], axis=2)
-        add(Jc, np.array([0, 12])[None, None, :], True)
+        blocks.add(Jc, np.array([0, 12])[None, None, :], True)
     # joints (only the free ones: a fit of one twist needs one block)
     for k in layout.free_joints:
-        col = layout.joint + 6 * k
-        moved = (dq[:, k] != 0)[:, None, None]
-        if state.kinds[k] == REVOLUTE:
-            u = state.axes[k]
-            nu = np.linalg.norm(u)
-            w = u / nu
-            p = state.axis_points[k]
-            Pn = (np.eye(3) - np.outer(w, w)) / nu
-            s = np.sin(dq[:, k])[:, None, None, None]
-            cc = (1.0 - np.cos(dq[:, k]))[:, None, None, None]
-            Z = Y[k + 1] - p                                   # (V, N, 3)
-            Zx = np.zeros(Z.shape + (3,))
-            Zx[..., 0, 1], Zx[..., 0, 2] = -Z[..., 2], Z[..., 1]
-            Zx[..., 1, 0], Zx[..., 1, 2] = Z[..., 2], -Z[..., 0]
-            Zx[..., 2, 0], Zx[..., 2, 1] = -Z[..., 1], Z[..., 0]
-            D = -s * Zx + cc * (w[:, None] * Z[..., None, :] + (Z @ w)[..., None, None] * np.eye(3))
-            dMdu = np.einsum('vab,vnbc,cd->vnad', L[k], D, Pn)  # (V, N, 3, 3)
-            dMdp = L[k] @ (np.eye(3) - R[k])                   # (V, 3, 3)
-            add(np.concatenate([Jp @ dMdu[:, :, None], Jp @ dMdp[:, None, None]], axis=-1), col, moved)
-        else:
-            dMdd = L[k] * dq[:, k, None, None]
-            add(Jp @ dMdd[:, None, None], col, moved)
-    # points
+        blocks.add(_joint_block(state, k, dq, Y, L, R, Jp), layout.joint + 6 * k, (dq[:, k] != 0)[:, None, None])
     if layout.any_points:
         JX = Jp @ L[n][:, None, None]                          # (V, N, 2, 2, 3)
-        add(JX, (layout.point + 3 * np.arange(N))[None, :, None], True)
-    # gauge rows (few columns each)
-    for g_row, row in enumerate(gauge_rows):
-        nz = np.flatnonzero(row)
-        rows.append(np.full(len(nz), 2 * K + g_row))
-        cols.append(nz)
-        vals.append(row[nz])
-    free_index = np.full(layout.size, -1)
-    free_index[layout.free] = np.arange(len(layout.free))
-    rows_a, cols_a, vals_a = (np.concatenate(x) if x else np.zeros(0) for x in (rows, cols, vals))
-    fc = free_index[cols_a.astype(int)]
-    keep = fc >= 0
-    J = sparse.csr_matrix((vals_a[keep], (rows_a[keep].astype(int), fc[keep])),
-                          shape=(len(r), len(layout.free)))
-    return r, J
+        blocks.add(JX, (layout.point + 3 * np.arange(N))[None, :, None], True)
+    blocks.add_rows(2 * blocks.K, gauge_rows)
+    return r, blocks.matrix(layout, len(r))
 
 
 def residuals(state: RigState, dq, left, right):

@@ -1,0 +1,230 @@
+"""Stage 2 of the calibration: one generator per joint (sections 4-5, eqs. 10, 12, 20-30).
+
+Per joint, the matrix logarithm of the normalized 3D homography (eqs. 10, 12) of each of its trial
+views divided by the encoder displacement (eq. 27 generalized; ERRATA), and their mean, are the
+first generators; then a per-joint fit keeping the generator exactly a p-rotation or
+p-translation, ``G = H_J^-1 Ĵ H_J`` (eqs. 20-24, 29-30), of the reprojection error of the
+zero-reference and that joint's views (zero-reference points free), retried from each of them and
+from the Jordan-frame seeds of each (:func:`jordan_frames`). A joint is *accepted* when its residual
+is below ``accept_sigma`` times the noise level.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ..displacement import displacement_from_points
+from ..errors import CalibrationError, DegenerateError, InputError
+from ..joints import J_ROTATION, J_TRANSLATION, REVOLUTE, joint_log, prot_exp, ptrans_exp
+from ..projection import perspective_jacobian, project
+from .problem import MIN_MARKERS, CalibrationSettings
+from .reconstruction import Reconstruction
+
+__all__ = ['Generators', 'fit_generators', 'jordan_frames']
+
+
+@dataclass(frozen=True, eq=False)
+class Generators:
+    """The generators of stage 2.
+
+    Attributes
+    ----------
+    G : ndarray, shape (n, 4, 4)
+        Per joint, NaN where none could be estimated.
+    rms : ndarray, shape (n,)
+        The per-joint fit's RMS over the joint's moved views (inf where none).
+    accepted : ndarray of bool, shape (n,)
+    threshold : float
+        The acceptance threshold, pixels.
+    report : dict
+        The stage's entry in the result's ``stages``.
+    """
+
+    G: np.ndarray
+    rms: np.ndarray
+    accepted: np.ndarray
+    threshold: float
+    report: dict
+
+
+def jordan_frames(G, kind):
+    """Well-conditioned starts H_J with ``H_J G H_J^-1 ~ Ĵ`` (eqs. 20, 22, 29); may be empty.
+
+    Revolute: rows 1-2 from the complex left eigenvector of G (the rotation plane, the robust
+    part of a noisy generator), rows 3-4 either its left null space or, as a second start, the
+    orthogonal complement of rows 1-2 (a noisy null space misleads the fit). Prismatic: rows 3-4
+    from the rank-one part ``u w^T`` of G. Row pairs are scaled only as the commutant (22) allows.
+    """
+    if not np.isfinite(G).all():
+        return []
+    out = []
+    if kind == REVOLUTE:
+        w, vl = np.linalg.eig(G.T)                 # left eigenvectors of G
+        i = int(np.argmax(w.imag))
+        null = np.linalg.svd(G)[0][:, -2:].T       # left null space of G: n^T G = 0
+        if w[i].imag > 1e-9:
+            y = vl[:, i]
+            # y^T G = i mu y^T with y = a + i b  =>  a^T G = -mu b^T, b^T G = mu a^T
+            ab = np.vstack([y.real, y.imag])
+            ab /= np.linalg.norm(ab) / np.sqrt(2)
+            comp = np.linalg.svd(ab)[2][2:]        # orthogonal complement of the rotation plane
+            out = [np.vstack([ab, null]), np.vstack([ab, comp])]
+        else:
+            # no rotation-like eigenvalues (a very noisy log): the dominant left singular
+            # directions as the rotation plane, both senses of rotation
+            U, _, _ = np.linalg.svd(G)
+            for ab in (U[:, :2].T, U[:, 1::-1].T):
+                out.append(np.vstack([ab, U[:, 2:].T]))
+    else:
+        U, s, Vt = np.linalg.svd(G)
+        u, wv = U[:, 0], Vt[0] * s[0]
+        h34 = np.vstack([u / (u @ u), wv])
+        h34 /= np.linalg.norm(h34) / np.sqrt(2)
+        comp = np.linalg.svd(np.vstack([u, wv]))[2][2:]   # orthogonal to u and w
+        out = [np.vstack([comp, h34])]
+    return [H for H in out if np.isfinite(H).all() and np.linalg.cond(H) < 1e8]
+
+
+
+
+def _fit_joint(H0, kind, dq, M0, P_left, P_right, left, right, max_nfev):
+    """Per-joint fit: ``G = H_J^-1 Ĵ H_J`` (H_J free, 16 numbers) and the zero-reference points
+    (N, 3) free, cameras held, over the zero views (dq = 0) and the joint's views (analytic
+    Jacobian). Returns (G, rms over the moved views, M0 refined (N, 4))."""
+    V, N = len(dq), len(M0)
+    obs = np.stack([left, right], axis=2)                 # (V, N, 2, 2)
+    mask = np.isfinite(obs).all(axis=3)
+    obs = np.nan_to_num(obs)
+    Ps = (P_left, P_right)
+    Jh = J_ROTATION if kind == REVOLUTE else J_TRANSLATION
+    Jv = (prot_exp if kind == REVOLUTE else ptrans_exp)(Jh, dq, check=False)     # exp(dq Ĵ), (V, 4, 4)
+    X0 = M0[:, :3] / M0[:, 3:]
+
+    def parts(x):
+        H = x[:16].reshape(4, 4)
+        M0h = np.c_[x[16:].reshape(N, 3), np.ones(N)]
+        Hinv = np.linalg.inv(H)
+        E = Hinv @ Jv @ H                                  # exp(dq G), (V, 4, 4)
+        M = np.einsum('vab,nb->vna', E, M0h)
+        return H, Hinv, M0h, E, M
+
+    def fun(x):
+        try:
+            _, _, _, _, M = parts(x)
+        except np.linalg.LinAlgError:
+            return np.full(2 * mask.sum(), 1e6)
+        pred = np.stack([project(P, M, check=False) for P in Ps], axis=2)
+        r = (pred - obs)[mask].ravel()
+        return np.where(np.isfinite(r), r, 1e6)
+
+    def jac(x):
+        try:
+            _, Hinv, M0h, E, M = parts(x)
+        except np.linalg.LinAlgError:
+            return np.zeros((2 * mask.sum(), len(x)))
+        HJ = Hinv @ Jv                                     # (V, 4, 4)
+        # dM/dH_ab = Hinv (Jv[:, a] M0_b - e_a M_b)
+        dH = (HJ[:, None, :, :, None] * M0h[None, :, None, None, :]
+              - Hinv[None, None, :, :, None] * M[:, :, None, None, :]).reshape(V, N, 4, 16)
+        dX = np.broadcast_to(E[:, None, :, :3], (V, N, 4, 3))
+        Jfull = np.zeros((V, N, 2, 2, 16 + 3 * N))
+        for ci, P in enumerate(Ps):
+            _, Jm = perspective_jacobian(M @ P.T)          # eq. 45
+            JM = Jm @ P                                    # (V, N, 2, 4)
+            Jfull[:, :, ci, :, :16] = JM @ dH
+            JX = JM @ dX
+            for j in range(N):
+                Jfull[:, j, ci, :, 16 + 3 * j:19 + 3 * j] = JX[:, j]
+        return Jfull[mask].reshape(-1, 16 + 3 * N)
+
+    x0 = np.concatenate([H0.ravel(), X0.ravel()])
+    res = least_squares(fun, x0, jac=jac, method='lm', max_nfev=max_nfev, x_scale='jac')
+    r = fun(res.x).reshape(-1, 2)
+    movedv = np.repeat(np.abs(dq) > 0, N * 2).reshape(V, N, 2) & mask
+    rmov = (np.stack([project(P, parts(res.x)[4], check=False) for P in Ps], axis=2) - obs)[movedv]
+    rms = float(np.sqrt(np.mean(rmov ** 2))) if len(rmov) else float(np.sqrt(np.mean(r ** 2)))
+    H = res.x[:16].reshape(4, 4)
+    try:
+        G = np.linalg.solve(H, Jh @ H)
+    except np.linalg.LinAlgError:
+        return None, np.inf, None
+    if not np.isfinite(G).all():
+        return None, np.inf, None
+    return G, rms, np.c_[res.x[16:].reshape(N, 3), np.ones(N)]
+
+
+def _view_generator(M0, Mv, dqv, kind):
+    """The generator of one trial view: the log of its normalized 3D homography over the encoder's dq."""
+    with warnings.catch_warnings():        # a noisy H: its log is only a start anyway
+        warnings.simplefilter('ignore', RuntimeWarning)
+        return joint_log(displacement_from_points(M0, Mv), dqv, kind)
+
+
+def _view_starts(rec: Reconstruction, k: int, views) -> list:
+    """The single-view generators of joint k (each from the markers that view shares with the zero reference)."""
+    obs, say = rec.views.obs, rec.views.say
+    starts = []
+    for v in views:
+        common = rec.known0 & obs.visible[v]
+        if common.sum() < MIN_MARKERS:
+            continue
+        try:
+            starts.append(_view_generator(rec.M0[common], rec.M_all[v, common], rec.views.dq[v, k], obs.kinds[k]))
+        except (DegenerateError, InputError, CalibrationError, np.linalg.LinAlgError, ValueError) as exc:
+            say(f"{obs.joint_names[k]}: view {v} gives no generator ({exc})")
+    return starts
+
+
+def _fit_one_joint(rec: Reconstruction, k: int, threshold: float):
+    """Joint k's best per-joint fit from its starts: (G or None, rms, report entry)."""
+    views_ = rec.views
+    name, kind = views_.names[k], views_.kinds[k]
+    views = np.flatnonzero(views_.single[:, k])
+    starts = _view_starts(rec, k, views)
+    if not starts:
+        return None, np.inf, {'joint': name, 'accepted': False, 'rms_px': None, 'starts': 0}
+    candidates = ([np.mean(starts, axis=0)] if len(starts) > 1 else []) + starts
+    fit_views = np.concatenate([views_.zero_views, views])
+    fit_left = views_.obs.left[fit_views][:, rec.known0]
+    fit_right = views_.obs.right[fit_views][:, rec.known0]
+    fit_dq = views_.dq[fit_views, k]
+    best = (None, np.inf)
+    tried = 0
+    for H0 in (H for G0 in candidates for H in jordan_frames(G0, kind)):
+        tried += 1
+        G, rms, _ = _fit_joint(H0, kind, fit_dq, rec.M0[rec.known0], rec.P_left, rec.P_right, fit_left, fit_right,
+                               max_nfev=400)
+        if G is not None and rms < best[1]:
+            best = (G, rms)
+        if best[1] < threshold:
+            break
+    report = {'joint': name, 'accepted': bool(best[1] < threshold),
+              'rms_px': float(best[1]) if np.isfinite(best[1]) else None, 'starts': tried}
+    return best[0], best[1], report
+
+
+def fit_generators(rec: Reconstruction, settings: CalibrationSettings) -> Generators:
+    """Stage 2: every joint's generator, and whether its per-joint fit reaches the noise level."""
+    t0 = time.perf_counter()
+    n = rec.views.n
+    threshold = max(settings.accept_sigma * rec.sigma, 0.05)
+    gens = np.full((n, 4, 4), np.nan)
+    joint_rms = np.full(n, np.inf)
+    joint_report = []
+    for k in range(n):
+        G, rms, entry = _fit_one_joint(rec, k, threshold)
+        if G is not None:
+            gens[k], joint_rms[k] = G, rms
+        joint_report.append(entry)
+    accepted = np.array([r['accepted'] for r in joint_report])
+    finite = np.isfinite(joint_rms)
+    report = {'name': 'generators', 'rms_px': float(np.max(joint_rms[finite])) if finite.any() else None,
+              'threshold_px': threshold, 'joints': joint_report, 'seconds': time.perf_counter() - t0}
+    rec.views.say('generators: ' + ', '.join(
+        f'{r["joint"]} {r["rms_px"] if r["rms_px"] is None else round(r["rms_px"], 3)} px'
+        f'{"" if r["accepted"] else " (not accepted)"}' for r in joint_report))
+    return Generators(gens, joint_rms, accepted, threshold, report)

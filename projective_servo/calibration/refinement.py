@@ -1,0 +1,136 @@
+"""Stage 5 of the calibration: the shared-rig bundle adjustment from the best start (section 6).
+
+The bundle adjustment (:mod:`.bundle`, soft-L1 then least squares) runs from the best-scored
+frame's start; if it stops above the noise level, the next candidate frames are prepared (stages
+3-4) and tried in the order of their start RMS; if every frame stops above the noise, it restarts
+from seeded jittered copies of the best-scored start (a one-revolute-joint chain's start is so
+loosely determined that last-bit rounding could decide the basin).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..joints import REVOLUTE
+from .bundle import RigState, bundle_adjust
+from .frames import FrameCandidates, Start, prepare_start
+from .generators import Generators
+from .problem import CalibrationSettings
+from .reconstruction import Reconstruction
+
+__all__ = ['Attempt', 'adjust', 'best_adjustment', 'expected_rms']
+
+
+@dataclass(frozen=True, eq=False)
+class Attempt:
+    """One bundle adjustment: its optimum and the stage entries that led to it.
+
+    Attributes
+    ----------
+    state : RigState
+        The optimum over the reconstructed markers ``recon`` (its ``X`` has one row per such marker).
+    info : dict
+        :func:`.bundle.bundle_adjust`'s ``rms``, ``nfev``, ``status`` of the final (least-squares) run.
+    recon : ndarray of bool, shape (N,)
+    stages : list of dict
+        ``upgrade``, ``twists`` and ``bundle`` entries of the result's ``stages``.
+    frame_used : int
+        1 for the best-scored frame, then the other frames and the restarts in the order tried.
+    """
+
+    state: RigState
+    info: dict
+    recon: np.ndarray
+    stages: list
+    frame_used: int = 1
+
+
+def adjust(rec: Reconstruction, start: Start, settings: CalibrationSettings) -> Attempt:
+    """Stage 5 from a prepared start: the global shared-rig bundle adjustment over every view."""
+    t0 = time.perf_counter()
+    state, recon, dq = start.state, start.recon, rec.views.dq
+    left, right = (x[:, recon] for x in rec.views.only(recon))
+    sub = RigState(state.Q_left, state.Q_right, state.kinds, state.axes, state.axis_points, state.X[recon])
+    frame = sub.X.mean(axis=0), np.sqrt(((sub.X - sub.X.mean(axis=0)) ** 2).sum(axis=1)).mean()
+    sub = sub.similarity(1.0 / frame[1], frame[0])       # well-conditioned gauge for the solver
+    info_r = None
+    if settings.robust:
+        sub, info_r = bundle_adjust(sub, dq, left, right, loss='soft_l1', f_scale=max(3 * rec.sigma, 0.1),
+                                    max_nfev=settings.max_nfev)
+    sub, info = bundle_adjust(sub, dq, left, right, max_nfev=settings.max_nfev)
+    sub = sub.similarity(frame[1], -frame[0] / frame[1]).with_unit_prismatic()  # the start's scale and origin
+    stage = {'name': 'bundle', 'rms_px': info['rms'], 'robust_rms_px': info_r['rms'] if info_r else None,
+             'nfev': info['nfev'] + (info_r['nfev'] if info_r else 0), 'seconds': time.perf_counter() - t0}
+    rec.views.say(f'bundle adjustment: {info["rms"]:.3f} px')
+    return Attempt(sub, info, recon, list(start.stages) + [stage])
+
+
+def expected_rms(rec: Reconstruction) -> float:
+    """The residual RMS the optimum should have: ``sigma sqrt(1 - d / m)`` (H&Z Result 5.2), d the
+    model's degrees of freedom (cameras 2 x 11, a line per revolute axis, a vector per prismatic
+    joint, the points, less the similarity gauge), m the observed coordinates."""
+    obs = rec.views.obs
+    d_model = 22 + sum(4 if kd == REVOLUTE else 3 for kd in obs.kinds) + 3 * int(obs.visible.any(axis=0).sum()) - 7
+    m_obs = int(np.isfinite(obs.left).all(axis=2).sum() + np.isfinite(obs.right).all(axis=2).sum()) * 2
+    return float(rec.sigma * np.sqrt(max(1.0 - d_model / max(m_obs, 1), 0.05)))
+
+
+def _jittered(state: RigState, i: int, jitter: np.random.Generator) -> RigState:
+    """The i-th (0-based) jittered copy of a start: cameras by 1e-3 (i + 1), twists by 0.05 (i + 1)."""
+    size = 0.05 * (i + 1)
+    spread = float(np.nanstd(state.X)) or 1.0
+    return RigState(state.Q_left * (1 + 1e-3 * (i + 1) * jitter.normal(size=state.Q_left.shape)),
+                    state.Q_right * (1 + 1e-3 * (i + 1) * jitter.normal(size=state.Q_right.shape)),
+                    state.kinds, state.axes + size * jitter.normal(size=state.axes.shape),
+                    state.axis_points + size * spread * jitter.normal(size=state.axis_points.shape),
+                    state.X.copy())
+
+
+def best_adjustment(rec: Reconstruction, gens: Generators, frames: FrameCandidates,
+                    settings: CalibrationSettings) -> Attempt:
+    """Stage 5: the best-scored frame first, then the other frames, then jittered restarts, until an
+    adjustment ends near the noise level; the best attempt, its entries completed."""
+    say, scored = rec.views.say, frames.scored
+    expected = expected_rms(rec)
+
+    def good(attempt):
+        return attempt.info['rms'] <= 1.2 * expected + 0.01
+
+    def prepare(frame):
+        return prepare_start(rec, gens, frames, frame, settings)
+
+    best = adjust(rec, prepare(scored[0]), settings)
+    if not good(best) and len(scored) > 1:
+        say(f'the bundle adjustment stopped at {best.info["rms"]:.3f} px (expected {expected:.3f} px): '
+            f'preparing {min(len(scored), settings.max_frames) - 1} more candidate frames')
+        starts = sorted((prepare(f) for f in scored[1:settings.max_frames]), key=lambda s: s.start_rms)
+        for i, start in enumerate(starts):
+            attempt = replace(adjust(rec, start, settings), frame_used=i + 2)
+            if attempt.info['rms'] < best.info['rms']:
+                best = attempt
+            if good(attempt):
+                break
+    if not good(best):
+        # every frame stopped above the noise: restart from jittered copies of the best-scored start
+        # (seeded, so deterministic); the twist search refines the frame's state again first
+        base = prepare(scored[0])
+        jitter = np.random.default_rng(settings.restart_seed)
+        for i in range(settings.restarts):
+            attempt = replace(adjust(rec, replace(base, state=_jittered(base.state, i, jitter)), settings),
+                              frame_used=len(scored) + i + 1)
+            say(f'restart {i + 1} from a jittered start: {attempt.info["rms"]:.3f} px')
+            if attempt.info['rms'] < best.info['rms']:
+                best = attempt
+            if good(attempt):
+                break
+    stage = best.stages[-1]
+    stage['frame_used'] = best.frame_used
+    stage['expected_rms_px'] = expected
+    rev_axes = np.array([a for a, kind in zip(best.state.axes, best.state.kinds) if kind == REVOLUTE])
+    stage['axes_parallel'] = bool(len(rev_axes) > 1 and np.abs(np.cross(rev_axes[0], rev_axes)).max() < 0.02)
+    if stage['axes_parallel']:
+        say('all revolute axes are parallel (a planar chain): the model holds for the plane of motion')
+    return best
+

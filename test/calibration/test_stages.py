@@ -1,0 +1,65 @@
+"""The calibration's stages one at a time (projective_servo.calibration.{problem, reconstruction, generators})."""
+import numpy as np
+import pytest
+
+from projective_servo.calibration import CalibrationSettings, calibrate, paper_protocol
+from projective_servo.calibration.generators import fit_generators
+from projective_servo.calibration.problem import Views
+from projective_servo.calibration.reconstruction import conditioning_frame, reconstruct
+from projective_servo.errors import CalibrationError
+from projective_servo.joints import check_generator
+from projective_servo.projection import dehomogenize
+from projective_servo.testing import random_projective_frame
+from sim_bridge.testing.scenes import puma_scene
+
+
+def _exact_views():
+    scene = puma_scene('paper')
+    obs = scene.observations(paper_protocol(scene.zero_reference, scene.kinds, scene.amplitudes), 0.0,
+                             np.random.default_rng(0))
+    return Views.of(obs)
+
+
+def test_conditioning_frame_centres_points_of_any_projective_frame():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, (20, 3)) + [0, 0, 5]
+    M = np.c_[X, np.ones(20)] @ random_projective_frame(rng).T
+    Y = dehomogenize(M @ conditioning_frame(M).T)
+    assert np.isfinite(Y).all()
+    np.testing.assert_allclose(Y.mean(axis=0), 0, atol=1e-9)
+    assert np.linalg.norm(Y, axis=1).mean() == pytest.approx(np.sqrt(3))
+    with pytest.raises(CalibrationError, match='one side of a plane'):
+        conditioning_frame(np.vstack([M, -M[:5]]))            # five points with the other sign
+
+
+def test_reconstruction_and_generators_of_exact_views():
+    views = _exact_views()
+    rec = reconstruct(views, CalibrationSettings(), np.random.default_rng(0))
+    assert rec.sigma < 1e-6 and rec.report['outliers'] == 0 and rec.known0.all()
+    assert rec.report['rms_px'] < 1e-6                       # linear triangulation of exact pixels
+    gens = fit_generators(rec, CalibrationSettings())
+    assert gens.accepted.all() and np.max(gens.rms) < 1e-4
+    for G, kind in zip(gens.G, views.kinds):
+        check_generator(G, kind, rtol=1e-8)                  # exactly a p-rotation by construction (eq. 24)
+
+
+def test_views_name_what_is_missing():
+    views = _exact_views()
+    obs = views.obs
+    still = type(obs)(obs.joints, obs.zero_reference, np.repeat(obs.zero_reference[None], obs.n_views, 0),
+                      obs.left, obs.right)
+    with pytest.raises(CalibrationError, match="joint 'joint_1' did not move"):
+        Views.of(still)
+    k = 2
+    sel, sub_dq = views.single_joint(k)
+    assert len(sel) and (sub_dq[:, k] != 0).all() and not np.delete(sub_dq, k, axis=1).any()
+
+
+def test_settings_reach_the_stages():
+    obs = _exact_views().obs
+    robust = calibrate(obs)
+    plain = calibrate(obs, CalibrationSettings(robust=False, accept_sigma=1.0))
+    assert robust.stages[-1]['robust_rms_px'] is not None
+    assert plain.stages[-1]['robust_rms_px'] is None
+    assert plain.stages[1]['threshold_px'] == robust.stages[1]['threshold_px'] == 0.05
+    assert plain.rms < 1e-6 and robust.rms < 1e-6
