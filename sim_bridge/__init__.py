@@ -12,8 +12,11 @@ Modules
                 fixed-step time, analytic projections and ideal features. No ROS.
 ``joint_control``  kinematic joint control at a fixed physics step (velocity hold, trajectories).
 ``trajectory``  joint trajectory references (linear / cubic Hermite), their points checked.
-``robot_body``  the robot's URDF and marker spheres in PyBullet; joint limits from URDF and scene.
+``robot_body``  the robot's URDF, marker spheres and tag plates in PyBullet; joint limits from URDF and scene.
+``tags``        fiducial tag plates: meshes textured with the tracker's tag images, corners in the tag frame.
 ``obstacles``   visual-only boxes (occluders), mirrored into the render helper.
+``sensors``     when encoders and cameras publish: joint-state rate, image latency, right-camera
+                exposure offset and jitter, frame drops (seeded); no ROS.
 ``rendering``   the stereo pair by TinyRenderer, segmentation masks, the helper for the right camera.
 ``evaluation``  exact image Jacobian, Cramér–Rao bound of the joints, tool pose error, feature errors.
 ``messages``    ground-truth messages (camera_info with the world P, marker positions).
@@ -28,5 +31,6 @@ Modules
                 metric chains, analytic calibration scenes, exact models, a recorded run, sphere images.
 
 Shipped scenes: ``config/scene_puma.yaml`` (the paper's set-up, default), ``config/scene_kuka.yaml``
-(pybullet_data's KUKA iiwa, 7R, meshes), ``config/scene_prismatic.yaml`` (7 joints, 2 prismatic).
+(pybullet_data's KUKA iiwa, 7R, meshes), ``config/scene_prismatic.yaml`` (7 joints, 2 prismatic),
+``config/scene_puma_tags.yaml`` (the paper's set-up with two AprilTag 36h11 plates instead of spheres).
 """

@@ -1,17 +1,21 @@
-"""The scene's robot and markers as PyBullet bodies in one client (no ROS, no control).
+"""The scene's robot, markers and tag plates as PyBullet bodies in one client (no ROS, no control).
 
 :class:`RobotBody` loads the URDF, resolves the scene's joints and their limits, adds one visual
-sphere per marker, and :meth:`RobotBody.show` writes a configuration into PyBullet (joint states
-and marker positions) before anything is rendered. The markers' metric positions come from the
-double-precision :class:`~sim_bridge.kinematics.UrdfChain`, not from PyBullet's single-precision
-link states (:meth:`RobotBody.pybullet_tool_pose` gives those, for checks).
+sphere per marker and one textured plate per tag (:mod:`sim_bridge.tags`), and
+:meth:`RobotBody.show` writes a configuration into PyBullet (joint states, marker and plate poses)
+before anything is rendered. The feature points are the markers' centres, then the tag corners.
+Their metric positions come from the double-precision :class:`~sim_bridge.kinematics.UrdfChain`,
+not from PyBullet's single-precision link states (:meth:`RobotBody.pybullet_tool_pose` gives those,
+for checks).
 """
 from __future__ import annotations
 
+import tempfile
 from dataclasses import dataclass
 
 import numpy as np
 import pybullet as pb
+from scipy.spatial.transform import Rotation
 
 from .kinematics import UrdfChain, rpy_matrix
 from .scene import Scene, SceneError
@@ -105,8 +109,12 @@ class RobotBody:
         if robot.link_colour is not None:
             for link in range(-1, len(info)):
                 pb.changeVisualShape(body, link, rgbaColor=list(robot.link_colour), physicsClientId=client)
-        self._marker_offsets = scene.marker_offsets
+        self._point_offsets = scene.point_offsets
         self.marker_uids = [self._sphere(m) for m in scene.markers]
+        self._plates = []  # (uid, position (3,), rotation (3, 3)) of each tag frame in the tool frame
+        if scene.tags:
+            with tempfile.TemporaryDirectory(prefix='sim_bridge_tags_') as folder:  # read at creation
+                self._plates = [self._plate(tag, folder) for tag in scene.tags]
         self._shown = None
 
     def _sphere(self, marker) -> int:
@@ -115,14 +123,26 @@ class RobotBody:
         return pb.createMultiBody(baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=shape,
                                   physicsClientId=self._client)
 
+    def _plate(self, tag, folder):
+        from .tags import write_plate
+        c = self._client
+        obj, png = write_plate(folder, f'tag{tag.id}', tag.family, tag.id, tag.size, tag.border_cells)
+        shape = pb.createVisualShape(pb.GEOM_MESH, fileName=str(obj), meshScale=[1, 1, 1],
+                                     specularColor=[0, 0, 0], physicsClientId=c)
+        uid = pb.createMultiBody(baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=shape,
+                                 physicsClientId=c)
+        texture = pb.loadTexture(str(png), physicsClientId=c)
+        pb.changeVisualShape(uid, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
+        return uid, np.asarray(tag.position, dtype=float), rpy_matrix(tag.rpy)
+
     def tool_pose(self, q) -> tuple[np.ndarray, np.ndarray]:
         """Tool link frame at ``q``: (position (3,), rotation (3, 3)), double precision."""
         return self.chain.tool_pose(q)
 
     def marker_positions(self, q) -> np.ndarray:
-        """Marker centres (N, 3) in the world at ``q``, metres."""
+        """Feature points (N, 3) in the world at ``q``, metres: marker centres, then tag corners."""
         pos, R = self.tool_pose(q)
-        return pos + self._marker_offsets @ R.T
+        return pos + self._point_offsets @ R.T
 
     def show(self, q) -> None:
         """Write configuration ``q`` (n,) into PyBullet: joint states and marker bodies (once per q)."""
@@ -134,6 +154,12 @@ class RobotBody:
             pb.resetJointState(self.uid, int(idx), float(value), physicsClientId=c)
         for uid, p in zip(self.marker_uids, self.marker_positions(q)):
             pb.resetBasePositionAndOrientation(uid, p.tolist(), [0, 0, 0, 1], physicsClientId=c)
+        if self._plates:
+            pos, R = self.tool_pose(q)
+            for uid, offset, R_tag in self._plates:
+                quaternion = Rotation.from_matrix(R @ R_tag).as_quat()  # (x, y, z, w), PyBullet's order
+                pb.resetBasePositionAndOrientation(uid, (pos + R @ offset).tolist(), quaternion.tolist(),
+                                                   physicsClientId=c)
         self._shown = q.copy()
 
     def pybullet_tool_pose(self, q) -> tuple[np.ndarray, np.ndarray]:

@@ -19,6 +19,11 @@ Schema (``format: sim_bridge/scene/v1``; every key but ``robot.urdf`` and ``mark
       radius: 0.008             # default sphere radius, metres
       list:                     # one entry per marker, in id order of the feature frames
         - {id: 0, name: red, offset: [x, y, z], colour: [1, 0, 0]}   # offset in the tool link frame
+    tags:                       # optional: flat plates with fiducial tags (sim_bridge/tags.py)
+      family: apriltag_36h11    # default family of the list's tags (projective_servo.tags.TAG_FAMILIES)
+      border_cells: 1           # default white quiet zone around each tag, in modules
+      list:                     # each tag's corners are the features 4 * id + corner (0..3)
+        - {id: 0, size: 0.05, position: [x, y, z], rpy: [r, p, y]}    # tag frame in the tool link frame
     rig: {baseline: 0.2, vergence_deg: 20, sensor_width_mm: 9.6, sensor_height_mm: 7.2,
           focal_length_mm: 12.5, width: 768, height: 576, position: [...], look_at: [...],
           up: [0, 0, 1], near: 0.05, far: 5.0, principal_point: null}
@@ -27,6 +32,10 @@ Schema (``format: sim_bridge/scene/v1``; every key but ``robot.urdf`` and ``mark
       angle_unit: deg           # unit of revolute values below (deg or rad); prismatic: metres
       list:
         - {name: paper, start: [...], goal: [...]}   # one value per controlled joint
+
+A scene needs at least one marker or tag (``markers`` may be left out when ``tags`` are given).
+The scene's feature points (:attr:`Scene.point_ids`, :attr:`Scene.point_offsets`) are the markers,
+then the tag corners.
 
 Tasks are kept as written; :meth:`sim_bridge.world.StereoArmWorld.task` converts them to SI using
 the joint kinds (only the loaded URDF knows them).
@@ -52,6 +61,7 @@ __all__ = [
     'RobotSpec',
     'Scene',
     'SceneError',
+    'TagSpec',
     'TaskSpec',
     'load_scene',
     'resolve_urdf',
@@ -94,6 +104,29 @@ class MarkerSpec:
 
 
 @dataclass(frozen=True)
+class TagSpec:
+    """A fiducial tag plate: tag ``id`` of ``family`` (the tracker's names), black square ``size`` m.
+
+    ``position`` (3,) and ``rpy`` (3,) place the tag frame (see :mod:`sim_bridge.tags`) in the tool
+    link frame; ``border_cells`` is the white quiet zone around the tag, in cells.
+    """
+
+    id: int
+    family: str
+    size: float
+    position: tuple
+    rpy: tuple = (0.0, 0.0, 0.0)
+    border_cells: int = 1
+
+    @property
+    def corner_offsets(self) -> np.ndarray:
+        """The corners (4, 3) in the tool link frame, cv2.aruco's order."""
+        from .kinematics import rpy_matrix
+        from .tags import tag_corners
+        return np.asarray(self.position) + tag_corners(self.size) @ rpy_matrix(self.rpy).T
+
+
+@dataclass(frozen=True)
 class LightingSpec:
     """TinyRenderer lighting: a directional light; no shadows."""
 
@@ -124,6 +157,7 @@ class Scene:
     lighting: LightingSpec = field(default_factory=LightingSpec)
     tasks: tuple = ()
     source: str | None = None
+    tags: tuple = ()
 
     @property
     def marker_ids(self) -> np.ndarray:
@@ -133,7 +167,23 @@ class Scene:
     @property
     def marker_offsets(self) -> np.ndarray:
         """Marker offsets (N, 3) in the tool link frame."""
-        return np.array([m.offset for m in self.markers], dtype=float)
+        return np.array([m.offset for m in self.markers], dtype=float).reshape(-1, 3)
+
+    @property
+    def point_ids(self) -> np.ndarray:
+        """Feature ids (N + 4 T,), uint32: the markers', then each tag's corners (``4 * id + corner``)."""
+        from projective_servo.tags import feature_ids
+        return np.concatenate([self.marker_ids, feature_ids([t.id for t in self.tags])]).astype(np.uint32)
+
+    @property
+    def point_offsets(self) -> np.ndarray:
+        """The feature points (N + 4 T, 3) in the tool link frame, in :attr:`point_ids` order."""
+        return np.vstack([self.marker_offsets, *[t.corner_offsets for t in self.tags]])
+
+    @property
+    def point_names(self) -> list:
+        """A name per feature point: the marker's, or ``tag<id>.<corner>``."""
+        return [m.name for m in self.markers] + [f'tag{t.id}.{c}' for t in self.tags for c in range(4)]
 
     @property
     def task_names(self) -> list:
@@ -242,13 +292,15 @@ def _robot(d, base_dir) -> RobotSpec:
                                                     'robot.default_velocity_limit', positive=True))
 
 
-def _markers(d) -> tuple:
+def _markers(d, required=True) -> tuple:
     d = _mapping(d, 'markers')
     _check_keys(d, {'radius', 'list'}, 'markers')
     radius = _number(d.get('radius', 0.008), 'markers.radius', positive=True)
     items = d.get('list')
+    if not required and not items:
+        return ()
     if not isinstance(items, list) or not items:
-        raise SceneError('markers.list: at least one marker is required')
+        raise SceneError('markers.list: at least one marker is required (or a tag)')
     out = []
     for k, m in enumerate(items):
         where = f'markers.list[{k}]'
@@ -266,6 +318,44 @@ def _markers(d) -> tuple:
     ids = [m.id for m in out]
     if len(set(ids)) != len(ids):
         raise SceneError(f'markers.list: duplicate ids {ids}')
+    return tuple(out)
+
+
+def _integer(value, where, lo=0, hi=2 ** 31 - 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise SceneError(f'{where}: expected an integer in [{lo}, {hi}], got {value!r}')
+    return value
+
+
+def _tags(d) -> tuple:
+    from projective_servo.tags import TAG_FAMILIES, tag_image
+    d = _mapping(d, 'tags')
+    _check_keys(d, {'family', 'border_cells', 'list'}, 'tags')
+    family = d.get('family', 'apriltag_36h11')
+    border = _integer(d.get('border_cells', 1), 'tags.border_cells', 0, 10)
+    items = d.get('list') or []
+    if not isinstance(items, list):
+        raise SceneError(f'tags.list: expected a list, got {type(items).__name__}')
+    out = []
+    for k, t in enumerate(items):
+        where = f'tags.list[{k}]'
+        t = _mapping(t, where)
+        _check_keys(t, {'id', 'family', 'size', 'position', 'rpy', 'border_cells'}, where)
+        fam = t.get('family', family)
+        if fam not in TAG_FAMILIES:
+            raise SceneError(f'{where}.family: {fam!r} is not one of {sorted(TAG_FAMILIES)}')
+        tag_id = _integer(t.get('id', k), f'{where}.id')
+        try:
+            tag_image(fam, tag_id, module_px=1, quiet_modules=0)
+        except InputError as exc:
+            raise SceneError(f'{where}.id: {exc}') from None
+        out.append(TagSpec(id=tag_id, family=fam, size=_number(t.get('size'), f'{where}.size', positive=True),
+                           position=_vector(t.get('position'), 3, f'{where}.position'),
+                           rpy=_vector(t.get('rpy', (0, 0, 0)), 3, f'{where}.rpy'),
+                           border_cells=_integer(t.get('border_cells', border), f'{where}.border_cells', 0, 10)))
+    ids = [t.id for t in out]
+    if len(set(ids)) != len(ids):
+        raise SceneError(f'tags.list: duplicate tag ids {ids} (the corner ids 4 * id + corner would clash)')
     return tuple(out)
 
 
@@ -323,17 +413,25 @@ def _tasks(d) -> tuple:
 def scene_from_dict(data: dict, base_dir=None, source: str | None = None) -> Scene:
     """A Scene from the parsed YAML mapping; SceneError naming the first bad field."""
     data = _mapping(data, 'scene')
-    _check_keys(data, {'format', 'name', 'robot', 'markers', 'rig', 'lighting', 'tasks'}, 'scene')
+    _check_keys(data, {'format', 'name', 'robot', 'markers', 'tags', 'rig', 'lighting', 'tasks'}, 'scene')
     fmt = data.get('format', FORMAT)
     if fmt != FORMAT:
         raise SceneError(f'format: expected {FORMAT!r}, got {fmt!r}')
     if 'robot' not in data:
         raise SceneError('robot: missing')
-    if 'markers' not in data:
-        raise SceneError('markers: missing')
-    return Scene(name=str(data.get('name', 'scene')), robot=_robot(data['robot'], base_dir),
-                 markers=_markers(data['markers']), rig=_rig(data.get('rig')),
-                 lighting=_lighting(data.get('lighting')), tasks=_tasks(data.get('tasks')), source=source)
+    tags = _tags(data.get('tags'))
+    if 'markers' not in data and not tags:
+        raise SceneError('markers: missing (a scene needs markers or tags)')
+    scene = Scene(name=str(data.get('name', 'scene')), robot=_robot(data['robot'], base_dir),
+                  markers=_markers(data.get('markers'), required=not tags), rig=_rig(data.get('rig')),
+                  lighting=_lighting(data.get('lighting')), tasks=_tasks(data.get('tasks')), source=source,
+                  tags=tags)
+    ids = scene.point_ids.tolist()
+    if len(set(ids)) != len(ids):
+        clash = sorted({i for i in ids if ids.count(i) > 1})
+        raise SceneError(f'markers.list and tags.list: feature ids {clash} are used twice (marker ids and the '
+                         f'tag corner ids 4 * tag id + corner must differ)')
+    return scene
 
 
 def load_scene(path=None) -> Scene:

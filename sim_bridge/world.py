@@ -1,4 +1,4 @@
-"""The simulated world: a URDF arm carrying coloured markers, seen by a stereo rig (no ROS here).
+"""The simulated world: a URDF arm carrying coloured markers or tags, seen by a stereo rig (no ROS here).
 
 :class:`StereoArmWorld` composes the simulator's parts, each in its own module:
 
@@ -6,8 +6,9 @@
   and trajectories, as ros2_control's JointGroupVelocityController and JointTrajectoryController);
   there is no dynamics, so a run is exactly reproducible; :mod:`sim_bridge.trajectory` — the
   trajectory references;
-* :mod:`sim_bridge.robot_body` — the robot and its marker spheres in PyBullet; the joint states are
-  written into PyBullet (``resetJointState``) before anything is rendered;
+* :mod:`sim_bridge.robot_body` — the robot, its marker spheres and tag plates (:mod:`sim_bridge.tags`)
+  in PyBullet; the joint states are written into PyBullet (``resetJointState``) before anything is
+  rendered;
 * :mod:`sim_bridge.obstacles` — visual-only boxes (occluders);
 * :mod:`sim_bridge.rendering` — the stereo pair by PyBullet's CPU TinyRenderer with the OpenGL
   matrices of :mod:`sim_bridge.rig`; with ``parallel=True`` the right camera is rendered by the
@@ -15,6 +16,8 @@
 
 Frames are taken at ``camera_rate`` in simulated time: :meth:`StereoArmWorld.step` advances by one
 frame period. Geometry (analytic projections, ideal features, ground truth) is double precision.
+The feature points ("markers" below, :attr:`StereoArmWorld.marker_ids`) are the scene's sphere
+centres, then its tags' corners (ids ``4 * tag id + corner``, cv2.aruco's corner order).
 """
 from __future__ import annotations
 
@@ -87,8 +90,8 @@ class StereoArmWorld:
             self.joint_names, self.joint_kinds, self.n_joints = joints.names, joints.kinds, len(joints.names)
             self.lower_limits, self.upper_limits = joints.lower, joints.upper
             self.velocity_limits = joints.velocity_limits
-            self.marker_ids = scene.marker_ids
-            self.marker_names = [m.name for m in scene.markers]
+            self.marker_ids = scene.point_ids        # marker centres, then tag corners (4 * tag id + corner)
+            self.marker_names = scene.point_names
             self.obstacles = Obstacles(self._client)
             self.cameras = stereo_cameras(scene.rig)
             self.control = JointController(joints.names, joints.lower, joints.upper, joints.velocity_limits,
@@ -238,13 +241,24 @@ class StereoArmWorld:
         return self.cameras[0].P, self.cameras[1].P
 
     def true_projections(self) -> tuple[np.ndarray, np.ndarray]:
-        """Exact pixel projections (left (N, 2), right (N, 2)) of the marker centres.
+        """Exact pixel projections (left (N, 2), right (N, 2)) of the feature points (marker centres,
+        tag corners).
 
-        NaN rows for markers behind a camera (depth <= near) or outside its image. Occlusion is not
-        modelled (the paper's analytic simulation); see :meth:`render_marker_masks` for that.
+        NaN rows for points behind a camera (depth <= near) or outside its image. Occlusion (and a tag
+        seen from behind) is not modelled (the paper's analytic simulation); see
+        :meth:`render_marker_masks` for the spheres.
         """
         m = self.marker_positions()
         return self.cameras[0].project(m), self.cameras[1].project(m)
+
+    def true_features(self) -> StereoFeatures:
+        """The ground truth as a feature frame: :meth:`true_projections` with :attr:`marker_ids`, stamp now.
+
+        For a tag scene, ``true_features().select(projective_servo.tags.feature_ids([i]))`` gives the
+        analytic corners of tag i (4 rows, cv2.aruco's order) to check a tag tracker against.
+        """
+        left, right = self.true_projections()
+        return StereoFeatures(self.time, self.marker_ids, left, right)
 
     def ideal_features(self, sigma: float, rng: np.random.Generator) -> StereoFeatures:
         """Analytic projections plus independent Gaussian pixel noise N(0, sigma^2) per coordinate.
@@ -289,8 +303,13 @@ class StereoArmWorld:
         self._show('render')
         return self._renderer.pair(self.control.q, self.obstacles)
 
+    def render_camera(self, k: int) -> np.ndarray:
+        """One camera's image (k = 0 left, 1 right) at the current state: (H, W, 3) uint8 RGB."""
+        self._show('render_camera')
+        return self._renderer.rgb(k)
+
     def render_marker_masks(self) -> tuple[np.ndarray, np.ndarray]:
-        """Which marker each pixel shows: (left, right), each (H, W) int, marker index or -1.
+        """Which sphere marker each pixel shows: (left, right), each (H, W) int, marker index or -1.
 
         Uses the renderer's segmentation mask, so occlusion by the robot is accounted for.
         """
