@@ -27,12 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
                                      description='Non-metric visual servoing with an uncalibrated stereo rig.')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
     for name, module_name in COMMANDS.items():
-        try:
-            module = importlib.import_module(f'projective_servo.commands.{module_name}')
-        except ModuleNotFoundError as exc:
-            if exc.name != f'projective_servo.commands.{module_name}':
-                raise
-            continue  # subcommand not built yet
+        # every subcommand is part of the package: a missing one is an installation error, said by the import
+        module = importlib.import_module(f'projective_servo.commands.{module_name}')
         p = sub.add_parser(name, help=module.HELP, description=module.__doc__)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)

@@ -72,7 +72,7 @@ from .world import StereoArmWorld
 __all__ = ['CONFIG_OVERRIDES', 'NODE_NAME', 'SETTINGS', 'TRAJECTORY_TOPIC', 'VELOCITY_TOPIC', 'SimSettings',
            'StereoArmSimNode', 'main']
 
-NODE_NAME = 'stereo_arm_sim'
+NODE_NAME = topics.SIM_NODE
 VELOCITY_TOPIC = topics.VELOCITY_COMMANDS
 TRAJECTORY_TOPIC = topics.TRAJECTORY
 FEATURES_TOPIC = topics.FEATURES
@@ -167,7 +167,7 @@ class StereoArmSimNode(Node):
         frame_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self._pub_clock = self.create_publisher(Clock, '/clock', 10)
+        self._pub_clock = self.create_publisher(Clock, topics.CLOCK, 10)
         self._pub_joints = self.create_publisher(JointState, topics.JOINT_STATES, 10)
         self._pub_left = self.create_publisher(Image, topics.LEFT_IMAGE, frame_qos)
         self._pub_right = self.create_publisher(Image, topics.RIGHT_IMAGE, frame_qos)

@@ -195,3 +195,14 @@ def test_package_xml_keys_resolve_and_the_readme_installs_the_rest():
     assert venv < pip and '-r src/projective_servo/requirements.txt' in commands[pip] and '"numpy<2"' in commands[pip]
     build = next(i for i, c in enumerate(commands) if 'colcon build' in c)
     assert pip < build and commands[build].startswith('python -m colcon build'), commands[build]
+
+
+def test_every_subcommand_is_built_and_a_missing_one_is_an_error(monkeypatch):
+    """cli.py used to skip a subcommand whose module was missing, silently."""
+    from projective_servo import cli
+    parser = cli.build_parser()
+    choices = next(a for a in parser._actions if a.dest == 'command').choices
+    assert set(choices) == set(cli.COMMANDS)
+    monkeypatch.setitem(cli.COMMANDS, 'nothing', 'no_such_subcommand')
+    with pytest.raises(ModuleNotFoundError, match='no_such_subcommand'):
+        cli.build_parser()

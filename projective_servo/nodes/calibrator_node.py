@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 from builtin_interfaces.msg import Duration
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -49,14 +49,14 @@ from ..errors import CalibrationError, InputError, ProjectiveServoError
 from ..joints import JOINT_TYPES
 from ..model import ProjectiveModel
 from ..settings import default_of, setting
-from .conversions import features_from_msg, stamp_to_sec
+from .conversions import features_from_msg, stamp_to_sec, status_msg
 from .parameters import NodeParameters
 from .running import run_node
 
 __all__ = ['CONFIG_OVERRIDES', 'MODEL_TOPIC', 'NODE_NAME', 'SETTINGS', 'TRAJECTORY_TOPIC', 'CalibratorNode',
            'CalibratorSettings', 'main', 'summary']
 
-NODE_NAME = 'calibrator'
+NODE_NAME = topics.CALIBRATOR_NODE
 TRAJECTORY_TOPIC = topics.TRAJECTORY
 MODEL_TOPIC = topics.MODEL
 FEATURES_TOPIC = topics.FEATURES
@@ -181,11 +181,12 @@ class CalibratorNode(Node):
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.model_pub = self.create_publisher(String, MODEL_TOPIC, model_qos)
         self.trajectory_pub = self.create_publisher(JointTrajectory, TRAJECTORY_TOPIC, 10)
-        self.status_pub = self.create_publisher(DiagnosticStatus, '~/status', 10)
+        self.status_pub = self.create_publisher(DiagnosticStatus, topics.STATUS, 10)
         self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states, 50)
         self.create_subscription(PointCloud2, FEATURES_TOPIC, self._on_features,
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-        self.create_service(Trigger, '~/acquire', self._on_acquire, callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_service(Trigger, topics.CALIBRATOR_ACQUIRE, self._on_acquire,
+                            callback_group=MutuallyExclusiveCallbackGroup())
         self.create_timer(0.05, self._on_timer)
 
         path = self.settings.model_path
@@ -396,18 +397,12 @@ class CalibratorNode(Node):
 
     def _status(self, message: str, level: int = 0, state: str | None = None):
         acq = self._acq
-        status = DiagnosticStatus()
-        status.level = bytes([level])
-        status.name = self.get_fully_qualified_name()
-        status.message = message
-        status.hardware_id = 'projective_servo'
         values = [('state', state or (acq.phase if acq is not None else 'idle'))]
         if acq is not None:
             values += [('pose', str(min(acq.index + 1, len(acq.poses)))), ('poses', str(len(acq.poses)))]
         if self.model is not None:
             values.append(('rms_px', f'{self.model.quality.get("rms_px", float("nan")):.4g}'))
-        status.values = [KeyValue(key=k, value=v) for k, v in values]
-        self.status_pub.publish(status)
+        self.status_pub.publish(status_msg(self.get_fully_qualified_name(), level, message, values))
 
 
 def main(args=None) -> int:

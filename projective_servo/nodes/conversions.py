@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from sensor_msgs.msg import Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
@@ -11,7 +12,10 @@ from ..features import FIELDS, POINT_STEP, StereoFeatures, pack_points, unpack_p
 from ..images import decode_compressed, decode_raw
 
 __all__ = ['stamp_to_sec', 'sec_to_stamp', 'features_to_msg', 'features_from_msg',
-           'image_to_msg', 'image_from_msg']
+           'image_to_msg', 'image_from_msg', 'status_msg']
+
+#: DiagnosticStatus levels (the message's own constants are bytes)
+OK, WARN, ERROR = 0, 1, 2
 
 
 def stamp_to_sec(stamp) -> float:
@@ -67,3 +71,16 @@ def image_from_msg(msg) -> np.ndarray:
     if hasattr(msg, 'format'):
         return decode_compressed(msg.format, msg.data)
     return decode_raw(msg.encoding, msg.height, msg.width, msg.step, msg.data, bool(msg.is_bigendian))
+
+
+def status_msg(name: str, level: int | bytes, message: str, values=(), hardware_id: str = 'projective_servo'
+               ) -> DiagnosticStatus:
+    """A node's ``~/status`` (diagnostic_msgs/DiagnosticStatus), the one place that builds it.
+
+    ``level``: 0 OK, 1 WARN, 2 ERROR (an int, or the message's bytes constants); ``values``: a
+    mapping or ``(key, value)`` pairs, each value as ``str()`` unless it already is a string.
+    """
+    items = values.items() if hasattr(values, 'items') else values
+    return DiagnosticStatus(level=level if isinstance(level, bytes) else bytes([int(level)]), name=name,
+                            message=message, hardware_id=hardware_id,
+                            values=[KeyValue(key=str(k), value=v if isinstance(v, str) else str(v)) for k, v in items])

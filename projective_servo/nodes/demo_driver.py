@@ -27,6 +27,11 @@ from .. import topics
 __all__ = ['DemoDriver', 'DemoOutcome', 'run_demo']
 
 TRAJECTORY_TOPIC = topics.TRAJECTORY
+SERVO_STATUS = topics.private(topics.SERVO_NODE, topics.STATUS)
+ACQUIRE = topics.private(topics.CALIBRATOR_NODE, topics.CALIBRATOR_ACQUIRE)
+CAPTURE_GOAL = topics.private(topics.SERVO_NODE, topics.SERVO_CAPTURE_GOAL)
+START = topics.private(topics.SERVO_NODE, topics.SERVO_START)
+STOP = topics.private(topics.SERVO_NODE, topics.SERVO_STOP)
 
 
 @dataclass
@@ -62,7 +67,7 @@ class DemoDriver(Node):
         self.status: dict = {}
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 10)
         self.create_subscription(PointCloud2, topics.FEATURES, self._on_features, 10)
-        self.create_subscription(DiagnosticStatus, '/servo/status', self._on_status, 10)
+        self.create_subscription(DiagnosticStatus, SERVO_STATUS, self._on_status, 10)
         self.trajectory_pub = self.create_publisher(JointTrajectory, TRAJECTORY_TOPIC, 10)
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
@@ -137,21 +142,21 @@ def _drive(node, q_start, q_goal, acquire_timeout, servo_timeout, say) -> DemoOu
             note('no /joint_states or /stereo/features: is the suite running?')
             return out
         note('acquisition: calling /calibrator/acquire (trial motions of every joint) ...')
-        out.calibration_ok, out.calibration = node.call_trigger('/calibrator/acquire', acquire_timeout)
+        out.calibration_ok, out.calibration = node.call_trigger(ACQUIRE, acquire_timeout)
         note(('calibrated: ' if out.calibration_ok else 'calibration FAILED: ') + out.calibration)
         if not out.calibration_ok:
             return out
         note('teaching the goal: moving to the goal configuration ...')
         node.move_to(q_goal, 4.0)
         node.spin_until(lambda: False, 1.0)
-        out.goal_ok, message = node.call_trigger('/servo/capture_goal', 30.0)
+        out.goal_ok, message = node.call_trigger(CAPTURE_GOAL, 30.0)
         note(('goal captured: ' if out.goal_ok else 'goal capture FAILED: ') + message)
         if not out.goal_ok:
             return out
         note('moving back to the start configuration ...')
         node.move_to(q_start, 4.0)
         node.spin_until(lambda: False, 1.0)
-        ok, message = node.call_trigger('/servo/start', 10.0)
+        ok, message = node.call_trigger(START, 10.0)
         note(('servoing: ' if ok else 'servo start FAILED: ') + message)
         if not ok:
             return out
@@ -170,7 +175,7 @@ def _drive(node, q_start, q_goal, acquire_timeout, servo_timeout, say) -> DemoOu
              f'image error rms {out.error_rms_px:.2f} px, max {out.error_max_px:.2f} px; '
              f'joint error vs taught goal {out.joint_error_deg} deg')
         if out.servo_state == 'timeout':
-            node.call_trigger('/servo/stop', 10.0)
+            node.call_trigger(STOP, 10.0)
         return out
     finally:
         node.executor_.remove_node(node)

@@ -101,7 +101,7 @@ class PlayerNode(Node):
     """Replays a bag onto the graph; see the module docstring."""
 
     def __init__(self, **kwargs):
-        super().__init__('bag_player', **kwargs)
+        super().__init__(topics.PLAYER_NODE, **kwargs)
         self.parameters = NodeParameters(self, SETTINGS, apply=self._apply_settings)
         self.settings = settings = self.parameters.get(PlayerSettings)
         path = settings.bag
@@ -117,8 +117,8 @@ class PlayerNode(Node):
         if missing:
             self.get_logger().warning(f'topics not in the bag: {missing}')
         self.topics = playback_topics(info.topics, include, exclude, settings.replay_command_topics)
-        if settings.publish_clock and '/clock' in self.topics:
-            self.topics.remove('/clock')  # one clock only: the player's, from the bag time
+        if settings.publish_clock and topics.CLOCK in self.topics:
+            self.topics.remove(topics.CLOCK)  # one clock only: the player's, from the bag time
             self.get_logger().info('publish_clock: the recorded /clock is not replayed')
         held_back = [t for t in info.topics if t in COMMAND_TOPICS and t not in self.topics
                      and t not in exclude]
@@ -139,7 +139,7 @@ class PlayerNode(Node):
         if settings.publish_clock:
             from rosgraph_msgs.msg import Clock
             self._clock_cls = Clock
-            self._clock_pub = self.create_publisher(Clock, '/clock', 10)
+            self._clock_pub = self.create_publisher(Clock, topics.CLOCK, 10)
         self.published = 0
         self.done = threading.Event()
         self._stop = threading.Event()
@@ -246,7 +246,7 @@ class PlayerNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(PlayerNode, 'bag_player', args)
+    return run_node(PlayerNode, topics.PLAYER_NODE, args)
 
 
 if __name__ == '__main__':

@@ -21,14 +21,16 @@ import os
 import time
 from dataclasses import dataclass
 
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from .. import topics
 from ..bag.msgdefs import UnknownTypeError
 from ..bag.writer import BagWriter, QueuedBagWriter, qos_profile
 from ..errors import BagError
 from ..settings import setting
+from .conversions import status_msg
 from .parameters import NodeParameters
 from .running import run_node
 
@@ -98,7 +100,7 @@ class RecorderNode(Node):
     """Records topics into a rosbag2 MCAP bag; see the module docstring."""
 
     def __init__(self, **kwargs):
-        super().__init__('bag_recorder', **kwargs)
+        super().__init__(topics.RECORDER_NODE, **kwargs)
         self.parameters = NodeParameters(self, SETTINGS, apply=self._apply_settings)
         self.settings = settings = self.parameters.get(RecorderSettings)
         output = settings.output or default_bag_name()
@@ -111,7 +113,7 @@ class RecorderNode(Node):
         self.bag_path = writer.path
         self._recording: dict[str, object] = {}
         self._skipped: dict[str, str] = {}
-        self._status_pub = self.create_publisher(DiagnosticStatus, '~/status', 10)
+        self._status_pub = self.create_publisher(DiagnosticStatus, topics.STATUS, 10)
         self._discovery = self.create_timer(settings.discovery_period, self.discover)
         self._status_timer = self.create_timer(settings.status_period, self.publish_status)
         self._finished = False
@@ -199,28 +201,21 @@ class RecorderNode(Node):
         stats = self.bag.stats()
         queued_msgs, queued_bytes = self.bag.queued
         drops = sum(s.drops for s in stats.values())
-        values = [KeyValue(key='bag', value=str(self.bag_path)),
-                  KeyValue(key='topics', value=str(len(self._recording))),
-                  KeyValue(key='messages', value=str(sum(s.messages for s in stats.values()))),
-                  KeyValue(key='bytes', value=str(sum(s.bytes for s in stats.values()))),
-                  KeyValue(key='drops', value=str(drops)),
-                  KeyValue(key='queue_messages', value=str(queued_msgs)),
-                  KeyValue(key='queue_bytes', value=str(queued_bytes))]
+        values = [('bag', self.bag_path), ('topics', len(self._recording)),
+                  ('messages', sum(s.messages for s in stats.values())),
+                  ('bytes', sum(s.bytes for s in stats.values())),
+                  ('drops', drops), ('queue_messages', queued_msgs), ('queue_bytes', queued_bytes)]
         for topic in sorted(stats):
             s = stats[topic]
-            values += [KeyValue(key=f'{topic}/messages', value=str(s.messages)),
-                       KeyValue(key=f'{topic}/bytes', value=str(s.bytes)),
-                       KeyValue(key=f'{topic}/drops', value=str(s.drops))]
-        for topic, why in sorted(self._skipped.items()):
-            values.append(KeyValue(key=f'{topic}/skipped', value=why))
+            values += [(f'{topic}/messages', s.messages), (f'{topic}/bytes', s.bytes), (f'{topic}/drops', s.drops)]
+        values += [(f'{topic}/skipped', why) for topic, why in sorted(self._skipped.items())]
         if self.bag.error is not None:
             level, message = DiagnosticStatus.ERROR, f'writer failed: {self.bag.error}'
         elif drops:
             level, message = DiagnosticStatus.WARN, f'recording; {drops} messages dropped (queue full)'
         else:
             level, message = DiagnosticStatus.OK, f'recording {len(self._recording)} topics'
-        return DiagnosticStatus(level=level, name=self.get_fully_qualified_name(), message=message,
-                                hardware_id='', values=values)
+        return status_msg(self.get_fully_qualified_name(), level, message, values, hardware_id='')
 
     def publish_status(self) -> None:
         if not self._finished:
@@ -259,7 +254,7 @@ class RecorderNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(RecorderNode, 'bag_recorder', args)
+    return run_node(RecorderNode, topics.RECORDER_NODE, args)
 
 
 if __name__ == '__main__':

@@ -52,7 +52,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -68,20 +68,20 @@ from ..goal import GoalCapture
 from ..model import ProjectiveModel
 from ..servo import ServoConfig, ServoController, ServoState
 from ..settings import setting
-from .conversions import features_from_msg, stamp_to_sec
+from .conversions import features_from_msg, stamp_to_sec, status_msg
 from .parameters import NodeParameters
 from .running import run_node
 
 __all__ = ['COMMAND_TOPIC', 'CONFIG_OVERRIDES', 'NODE_NAME', 'SETTINGS', 'SUBSCRIBED_TOPICS', 'ServoNode',
            'ServoNodeSettings', 'main']
 
-NODE_NAME = 'servo'
+NODE_NAME = topics.SERVO_NODE
 COMMAND_TOPIC = topics.VELOCITY_COMMANDS
 MODEL_TOPIC = topics.MODEL
 FEATURES_TOPIC = topics.FEATURES
 JOINT_STATES_TOPIC = topics.JOINT_STATES
 #: every topic the node subscribes (the goal topic is private: /servo/goal_features by default)
-SUBSCRIBED_TOPICS = (MODEL_TOPIC, FEATURES_TOPIC, JOINT_STATES_TOPIC, '~/goal_features')
+SUBSCRIBED_TOPICS = (MODEL_TOPIC, FEATURES_TOPIC, JOINT_STATES_TOPIC, topics.SERVO_GOAL_FEATURES)
 
 #: stamp_latency_ms is reported only when |node clock - header stamp| is below this (s): the clocks agree
 STAMP_AGREEMENT = 1.0
@@ -150,16 +150,16 @@ class ServoNode(Node):
         self.create_subscription(String, MODEL_TOPIC, self._on_model, model_qos)
         self.create_subscription(PointCloud2, FEATURES_TOPIC, self._on_features, frame_qos)
         self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states, 10)
-        self.create_subscription(PointCloud2, '~/goal_features', self._on_goal_features, 1)
+        self.create_subscription(PointCloud2, topics.SERVO_GOAL_FEATURES, self._on_goal_features, 1)
         self.command_pub = self.create_publisher(Float64MultiArray, COMMAND_TOPIC, 10)
-        self.status_pub = self.create_publisher(DiagnosticStatus, '~/status', 10)
-        self.error_pub = self.create_publisher(Float64MultiArray, '~/error', 10)
+        self.status_pub = self.create_publisher(DiagnosticStatus, topics.STATUS, 10)
+        self.error_pub = self.create_publisher(Float64MultiArray, topics.SERVO_ERROR, 10)
         # the capture awaits frames: its own callback group, so that the frames' callbacks can run meanwhile
-        self.create_service(Trigger, '~/capture_goal', self._on_capture_goal,
+        self.create_service(Trigger, topics.SERVO_CAPTURE_GOAL, self._on_capture_goal,
                             callback_group=MutuallyExclusiveCallbackGroup())
-        self.create_service(Trigger, '~/start', self._on_start)
-        self.create_service(Trigger, '~/stop', self._on_stop)
-        self.create_service(SetBool, '~/pause', self._on_pause)
+        self.create_service(Trigger, topics.SERVO_START, self._on_start)
+        self.create_service(Trigger, topics.SERVO_STOP, self._on_stop)
+        self.create_service(SetBool, topics.SERVO_PAUSE, self._on_pause)
         self.create_timer(self.settings.watchdog_period, self._on_watchdog)
 
         path = self.settings.model_path
@@ -269,18 +269,13 @@ class ServoNode(Node):
                 if abs(age) < STAMP_AGREEMENT:
                     self.last_stamp_latency = age
         self._was_running = running
-        status = DiagnosticStatus()
-        status.level = bytes([out.level if level is None else level])
-        status.name = self.get_fully_qualified_name()
-        status.message = out.message
-        status.hardware_id = 'projective_servo'
-        status.values = [KeyValue(key=k, value=v) for k, v in (
+        status = status_msg(self.get_fully_qualified_name(), out.level if level is None else level, out.message, (
             ('state', out.state.value), ('iteration', str(out.iteration)),
             ('error_rms_px', _fmt(out.error_rms_px)), ('error_max_px', _fmt(out.error_max_px)),
             ('condition_number', _fmt(out.condition_number)),
             ('markers_used', ','.join(str(m) for m in out.markers_used)), ('gain', _fmt(out.gain)),
             ('scale', _fmt(out.scale)), ('latency_ms', _fmt(self.last_latency * 1e3)),
-            ('stamp_latency_ms', _fmt(self.last_stamp_latency * 1e3)))]
+            ('stamp_latency_ms', _fmt(self.last_stamp_latency * 1e3))))
         self.status_pub.publish(status)
         self.published_statuses += 1
         if len(out.error):

@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image, JointState, PointCloud2
@@ -53,11 +53,11 @@ from ..tracking import (
     predict_markers,
     tracker_from_parameters,
 )
-from .conversions import features_to_msg, image_from_msg, image_to_msg
+from .conversions import ERROR, OK, WARN, features_to_msg, image_from_msg, image_to_msg, status_msg
 from .parameters import NodeParameters
 from .running import run_node
 
-NODE_NAME = 'feature_tracker'
+NODE_NAME = topics.TRACKER_NODE
 JOINT_HISTORY = 50   # joint readings kept by stamp for the model prediction
 DETECTORS = ('blobs', 'tags')
 
@@ -215,8 +215,8 @@ class TrackerNode(Node):
                                reliability=ReliabilityPolicy.RELIABLE)
         self.create_subscription(String, topics.MODEL, self._on_model, model_qos)
         self.features_pub = self.create_publisher(PointCloud2, topics.FEATURES, 10)
-        self.debug_pub = self.create_publisher(Image, '~/debug_image', 2)
-        self.status_pub = self.create_publisher(DiagnosticStatus, '~/status', 10)
+        self.debug_pub = self.create_publisher(Image, topics.TRACKER_DEBUG_IMAGE, 2)
+        self.status_pub = self.create_publisher(DiagnosticStatus, topics.STATUS, 10)
         what = (f'{self.settings.tag_family} tags {list(self.settings.tag_ids)} (features'
                 if self.settings.detector == 'tags' else f'{len(self.tracker.ids)} markers (ids')
         self.get_logger().info(f'tracking {what} {self.tracker.ids.tolist()}) on {self.settings.image_transport} '
@@ -368,13 +368,12 @@ class TrackerNode(Node):
     def _publish_status(self, pair=None, features=None) -> None:
         stats = self.pairer.stats
         period = self.pairer.period
-        status = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id='projective_servo')
         if self._input_error:
-            status.level, status.message = DiagnosticStatus.ERROR, self._input_error
+            level, message = ERROR, self._input_error
         else:
             seen = int((np.isfinite(features.left).all(axis=1) & np.isfinite(features.right).all(axis=1)).sum())
-            status.level = DiagnosticStatus.OK if seen == len(features.ids) else DiagnosticStatus.WARN
-            status.message = f'{seen} of {len(features.ids)} markers seen in both images'
+            level = OK if seen == len(features.ids) else WARN
+            message = f'{seen} of {len(features.ids)} markers seen in both images'
         values = {
             'pairs': stats.pairs, 'published': self.pairs, 'refused': self.bad_inputs,
             'dropped_unmatched_left': stats.unmatched[0], 'dropped_unmatched_right': stats.unmatched[1],
@@ -384,8 +383,7 @@ class TrackerNode(Node):
             'max_pair_skew_ms': f'{self.pairer.max_skew * 1e-6:.3f}',
             'frame_period_ms': f'{period * 1e-6:.3f}' if period is not None else '',
         }
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-        self.status_pub.publish(status)
+        self.status_pub.publish(status_msg(self.get_fully_qualified_name(), level, message, values))
 
     def debug_image(self, left, right, features, stamp) -> Image:
         """Left and right side by side (heights padded to the taller) with detections drawn."""

@@ -19,11 +19,14 @@ from projective_servo.launching import NodeProcess
 from projective_servo.nodes.running import EXIT_CONFIGURATION, EXIT_OK, run_node
 from projective_servo.testing import spin_until
 
-#: executable module -> node name, for the start-up error line
+#: executable module -> (node name, one of its float parameters): every node's executable
 MODULES = {
-    'projective_servo.nodes.servo_node': 'servo',
-    'projective_servo.nodes.tracker_node': 'feature_tracker',
-    'sim_bridge.sim_node': 'stereo_arm_sim',
+    'projective_servo.nodes.servo_node': ('servo', 'gain'),
+    'projective_servo.nodes.tracker_node': ('feature_tracker', 'pixel_noise_sigma'),
+    'projective_servo.nodes.calibrator_node': ('calibrator', 'move_duration'),
+    'projective_servo.nodes.recorder_node': ('bag_recorder', 'discovery_period'),
+    'projective_servo.nodes.player_node': ('bag_player', 'rate'),
+    'sim_bridge.sim_node': ('stereo_arm_sim', 'pixel_noise_sigma'),
 }
 
 
@@ -39,7 +42,7 @@ def ctrl_c(proc: NodeProcess, timeout: float = 30.0) -> int:
 @pytest.mark.parametrize('module', sorted(MODULES))
 def test_a_bad_parameter_is_one_line_and_exit_code_2(module, ros_domain, tmp_path):
     """The same contract for every node: '<node>: cannot start: <parameter>: ...', no traceback."""
-    name = 'gain' if module.endswith('servo_node') else 'pixel_noise_sigma'
+    node_name, name = MODULES[module]
     proc = NodeProcess(module, '--ros-args', '-p', f'{name}:=abc', log_path=tmp_path / 'node.log')
     try:
         code = proc.proc.wait(60)
@@ -47,7 +50,7 @@ def test_a_bad_parameter_is_one_line_and_exit_code_2(module, ros_domain, tmp_pat
         proc.stop()
     out = proc.output()
     assert code == EXIT_CONFIGURATION, out
-    assert f'{MODULES[module]}: cannot start: {name}: expected a number' in out, out
+    assert f'{node_name}: cannot start: {name}: expected a number' in out, out
     assert 'Traceback' not in out, out
 
 
