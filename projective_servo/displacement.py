@@ -19,6 +19,7 @@ from scipy.optimize import least_squares
 from .errors import DegenerateError, InputError
 from .projection import (
     check_camera,
+    check_matrix,
     check_pair,
     check_points,
     perspective_jacobian,
@@ -91,9 +92,7 @@ def normalize_displacement(H: np.ndarray) -> np.ndarray:
            [0., 0., 1., 0.],
            [0., 0., 0., 1.]])
     """
-    H = np.asarray(H, dtype=float)
-    if H.shape != (4, 4) or not np.isfinite(H).all():
-        raise InputError(f'normalize_displacement expects a finite 4x4 matrix, got shape {H.shape}')
+    H = check_matrix(H, 'H', (4, 4))
     det = np.linalg.det(H)
     if not np.isfinite(det) or abs(det) < 1e-300 or abs(det) < 1e-14 * np.abs(H).max() ** 4:
         raise DegenerateError('normalize_displacement: the homography is singular (det ~ 0)')
@@ -269,9 +268,6 @@ def refine_displacement(H, M0, x_left, x_right, P_left, P_right, *, loss: str = 
     >>> bool(np.allclose(res.H, H)), bool(res.rms < 1e-9)
     (True, True)
     """
-    H = np.asarray(H, dtype=float)
-    if H.shape != (4, 4) or not np.isfinite(H).all():
-        raise InputError(f'H must be a finite 4x4 matrix, got shape {H.shape}')
     H = normalize_displacement(H)
     M0 = _projective_points(M0, 'M0')
     x_left, x_right = check_pair(x_left, x_right)

@@ -24,7 +24,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from .errors import DegenerateError, InputError
-from .projection import check_camera, check_pair, homogeneous, similarity_conditioner, skew
+from .projection import check_camera, check_matrix, check_pair, homogeneous, similarity_conditioner, skew
 
 __all__ = [
     'FundamentalResult',
@@ -162,9 +162,7 @@ def sampson_distance(F, x_left, x_right) -> np.ndarray:
     >>> sampson_distance(F, [[10., 20.]], [[30., 23.]])             # 3 px apart vertically
     array([2.12132034])
     """
-    F = np.asarray(F, dtype=float)
-    if F.shape != (3, 3) or not np.isfinite(F).all():
-        raise InputError(f'F must be a finite 3x3 matrix, got shape {F.shape}')
+    F = check_matrix(F, 'F', (3, 3))
     x_left, x_right = check_pair(x_left, x_right)
     return np.abs(_sampson_signed(F, homogeneous(x_left), homogeneous(x_right)))
 
@@ -391,12 +389,7 @@ def canonical_cameras(F):
     >>> P_right[:, 3]                                   # the right epipole, at infinity along u
     array([1., 0., 0.])
     """
-    try:
-        F = np.asarray(F, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f'F must be a numeric 3x3 matrix: {exc}') from None
-    if F.shape != (3, 3) or not np.isfinite(F).all():
-        raise InputError(f'F must be a finite 3x3 matrix, got shape {F.shape}')
+    F = check_matrix(F, 'F', (3, 3))
     if not np.any(F):
         raise DegenerateError('F is the zero matrix')
     F = _normalize_F(F)

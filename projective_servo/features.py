@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
+from .projection import stack_views
 
 __all__ = ['StereoFeatures', 'FIELDS', 'POINT_DTYPE', 'POINT_STEP', 'pack_points', 'unpack_points']
 
@@ -91,7 +92,7 @@ class StereoFeatures:
 
     def stack(self) -> np.ndarray:
         """The measurement vector (4N,), ordered per marker as (u_left, v_left, u_right, v_right)."""
-        return np.hstack([self.left, self.right]).reshape(-1)
+        return stack_views(self.left, self.right)
 
 
 def pack_points(features: StereoFeatures) -> bytes:

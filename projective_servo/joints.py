@@ -26,6 +26,7 @@ from scipy.linalg import logm
 
 from .displacement import normalize_displacement
 from .errors import DegenerateError, InputError
+from .projection import check_matrix
 
 __all__ = ['REVOLUTE', 'PRISMATIC', 'JOINT_TYPES', 'J_ROTATION', 'J_TRANSLATION',
            'prot_generator', 'ptrans_generator', 'prot_exp', 'prot_log', 'ptrans_exp', 'ptrans_log',
@@ -44,22 +45,13 @@ J_TRANSLATION = np.array([[0., 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 0
 SIN_TOLERANCE = 1e-6
 
 
-def _check_matrix(name: str, M, shape=(4, 4)) -> np.ndarray:
-    M = np.asarray(M, dtype=float)
-    if M.shape != shape:
-        raise InputError(f'{name} must have shape {shape}, got {M.shape}')
-    if not np.isfinite(M).all():
-        raise InputError(f'{name} contains NaN or inf')
-    return M
-
-
 def prot_generator(H_J: np.ndarray) -> np.ndarray:
     """Generator ``G = H_J^-1 Ĵ_R H_J`` of the p-rotation with Jordan frame ``H_J`` (eqs. 20, 24).
 
     Equivalently ``G = k2 h1^T - k1 h2^T`` (eq. 25, ERRATA), h_j the rows of H_J and k_i the
     columns of its inverse.
     """
-    H_J = _check_matrix('H_J', H_J)
+    H_J = check_matrix(H_J, 'H_J', (4, 4))
     try:
         return np.linalg.solve(H_J, J_ROTATION @ H_J)
     except np.linalg.LinAlgError as exc:
@@ -68,7 +60,7 @@ def prot_generator(H_J: np.ndarray) -> np.ndarray:
 
 def ptrans_generator(H_J: np.ndarray) -> np.ndarray:
     """Generator ``G = H_J^-1 Ĵ_T H_J = k3 h4^T`` of a p-translation (eq. 30, ERRATA)."""
-    H_J = _check_matrix('H_J', H_J)
+    H_J = check_matrix(H_J, 'H_J', (4, 4))
     try:
         return np.linalg.solve(H_J, J_TRANSLATION @ H_J)
     except np.linalg.LinAlgError as exc:
@@ -130,7 +122,7 @@ def prot_exp(G: np.ndarray, theta, *, check: bool = True) -> np.ndarray:
            [ 0.,  0.,  1.]])
     """
     if check:
-        G = _check_matrix('G', G)
+        G = check_matrix(G, 'G', (4, 4))
     theta = np.asarray(theta, dtype=float)
     s = np.sin(theta)[..., None, None]
     c = (1.0 - np.cos(theta))[..., None, None]
@@ -148,7 +140,7 @@ def prot_log(H: np.ndarray) -> tuple[np.ndarray, float]:
     DegenerateError
         Where ``|sin(theta)| < 1e-6`` (theta ~ 0 or pi): the logarithm is not defined there.
     """
-    H = normalize_displacement(_check_matrix('H', H))
+    H = normalize_displacement(H)
     cos_theta = float(np.clip((np.trace(H) - 2.0) / 2.0, -1.0, 1.0))
     theta = float(np.arccos(cos_theta))
     sin_theta = np.sin(theta)
@@ -162,7 +154,7 @@ def prot_log(H: np.ndarray) -> tuple[np.ndarray, float]:
 def ptrans_exp(G: np.ndarray, tau, *, check: bool = True) -> np.ndarray:
     """p-translation ``I + tau G`` (section 5.2; exact because G^2 = 0); ``check=False`` skips the checks."""
     if check:
-        G = _check_matrix('G', G)
+        G = check_matrix(G, 'G', (4, 4))
     tau = np.asarray(tau, dtype=float)
     return np.eye(4) + tau[..., None, None] * G
 
@@ -172,7 +164,7 @@ def ptrans_log(H: np.ndarray, tau: float) -> np.ndarray:
     tau = float(tau)
     if not np.isfinite(tau) or abs(tau) < 1e-12:
         raise DegenerateError(f'ptrans_log: translation {tau} is zero or not finite')
-    return (normalize_displacement(_check_matrix('H', H)) - np.eye(4)) / tau
+    return (normalize_displacement(H) - np.eye(4)) / tau
 
 
 def joint_log(H: np.ndarray, q: float, kind: str) -> np.ndarray:
@@ -193,7 +185,7 @@ def joint_log(H: np.ndarray, q: float, kind: str) -> np.ndarray:
     if kind == REVOLUTE:
         if not np.isfinite(q) or abs(q) < 1e-12:
             raise DegenerateError(f'joint_log: the revolute trial displacement {q} is zero or not finite')
-        return np.real(logm(normalize_displacement(_check_matrix('H', H)))) / q
+        return np.real(logm(normalize_displacement(H))) / q
     if kind == PRISMATIC:
         return ptrans_log(H, q)
     raise InputError(f'joint kind must be one of {JOINT_TYPES}, got {kind!r}')
@@ -204,7 +196,7 @@ def check_generator(G: np.ndarray, kind: str, rtol: float = 1e-6) -> np.ndarray:
 
     Returns ``G``; raises InputError naming the violated identity.
     """
-    G = _check_matrix('generator', G)
+    G = check_matrix(G, 'generator', (4, 4))
     norm = float(np.linalg.norm(G))
     if kind == REVOLUTE:
         err = np.linalg.norm(G @ G @ G + G) / max(norm ** 3 + norm, 1e-300)

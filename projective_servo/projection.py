@@ -21,6 +21,7 @@ from .errors import DegenerateError, InputError
 
 __all__ = [
     'check_camera',
+    'check_matrix',
     'check_pair',
     'check_points',
     'dehomogenize',
@@ -35,6 +36,20 @@ __all__ = [
 
 
 # ------------------------------------------------------------------------------------------ checks
+
+def check_matrix(A, name: str, shape: tuple) -> np.ndarray:
+    """Validate a finite float matrix of the given shape and return it (InputError naming ``name``)."""
+    dims = 'x'.join(str(d) for d in shape)
+    try:
+        A = np.asarray(A, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f'{name} must be a numeric {dims} matrix: {exc}') from None
+    if A.shape != tuple(shape):
+        raise InputError(f'{name} must be a finite {dims} matrix, got shape {A.shape}')
+    if not np.isfinite(A).all():
+        raise InputError(f'{name} must be a finite {dims} matrix: it contains NaN or inf')
+    return A
+
 
 def check_points(x, name: str, dim: int = 2) -> np.ndarray:
     """Validate an ``(N, dim)`` float array (NaN allowed: a missing row; inf not) and return it."""
@@ -61,12 +76,7 @@ def check_pair(x_left, x_right, dim: int = 2):
 
 def check_camera(P, name: str) -> np.ndarray:
     """Validate a finite 3x4 camera matrix of rank 3 and return it."""
-    try:
-        P = np.asarray(P, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f'{name} must be a numeric 3x4 matrix: {exc}') from None
-    if P.shape != (3, 4) or not np.isfinite(P).all():
-        raise InputError(f'{name} must be a finite 3x4 matrix, got shape {P.shape}')
+    P = check_matrix(P, name, (3, 4))
     s = np.linalg.svd(P, compute_uv=False)
     if s[0] == 0 or s[2] < 1e-12 * s[0]:
         raise DegenerateError(f'{name} has rank < 3: it is not a camera matrix')
@@ -145,10 +155,8 @@ def project(P, M, *, check: bool = True) -> np.ndarray:
            [ nan,  nan]])
     """
     if check:
-        P = np.asarray(P, dtype=float)
+        P = check_matrix(P, 'P', (3, 4))
         M = np.asarray(M, dtype=float)
-        if P.shape != (3, 4):
-            raise InputError(f'P must have shape (3, 4), got {P.shape}')
         if M.ndim < 1 or M.shape[-1] not in (3, 4):
             raise InputError(f'points must have shape (..., 4) or (..., 3), got {M.shape}')
     m = M @ P.T if M.shape[-1] == 4 else M @ P[:, :3].T + P[:, 3]

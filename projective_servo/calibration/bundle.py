@@ -145,7 +145,12 @@ def twist_generators(state: RigState) -> np.ndarray:
 
 
 def _chain(state: RigState, dq: np.ndarray):
-    """Forward pass: M (V, N, 3), inputs Y[k] to each joint (n+1, V, N, 3), L[k] (n+1, V, 3, 3), R."""
+    """Forward pass: M (V, N, 3), inputs Y[k] to each joint (n+1, V, N, 3), L[k] (n+1, V, 3, 3), R.
+
+    Deliberately not :func:`projective_servo.chain.point_jacobian`: the same product of exponentials
+    (eq. 34), but for many views at once, in 3x3 rotations of the metric-like frame, keeping each
+    joint's input points for the derivatives w.r.t. the twist parameters (axis, point) rather than q.
+    """
     V, n = dq.shape
     N = len(state.X)
     Y = np.empty((n + 1, V, N, 3))

@@ -93,13 +93,6 @@ def test_projective_prediction_equals_metric_projection():
         np.testing.assert_allclose(project(P_r, M), pixels(truth['P_right_metric'], N), atol=1e-8)
 
 
-def test_project_nan_and_infinity():
-    P = np.hstack([np.eye(3), np.zeros((3, 1))])
-    s = project(P, np.array([[1, 2, 1, 1], [np.nan] * 4, [1, 1, 0, 1]], float))
-    np.testing.assert_allclose(s[0], [1, 2])
-    assert np.isnan(s[1:]).all()
-
-
 def test_chain_input_checks():
     G = np.zeros((2, 4, 4))
     with pytest.raises(InputError, match='generators'):

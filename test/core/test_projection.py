@@ -4,6 +4,7 @@ import pytest
 
 from projective_servo.errors import InputError
 from projective_servo.projection import (
+    check_matrix,
     dehomogenize,
     homogeneous,
     perspective_jacobian,
@@ -40,8 +41,18 @@ def test_project_gives_nan_for_missing_points_and_points_on_the_principal_plane(
     assert np.isnan(s[1:]).all()
 
 
+def test_check_matrix_names_the_matrix_and_what_is_wrong():
+    np.testing.assert_array_equal(check_matrix([[1, 2], [3, 4]], 'A', (2, 2)), [[1.0, 2.0], [3.0, 4.0]])
+    with pytest.raises(InputError, match=r'^A must be a finite 2x2 matrix, got shape \(3,\)$'):
+        check_matrix([1, 2, 3], 'A', (2, 2))
+    with pytest.raises(InputError, match=r'^A must be a finite 2x2 matrix: it contains NaN or inf$'):
+        check_matrix([[1, np.inf], [3, 4]], 'A', (2, 2))
+    with pytest.raises(InputError, match=r'^A must be a numeric 2x2 matrix'):
+        check_matrix([['a', 'b'], [3, 4]], 'A', (2, 2))
+
+
 def test_project_names_bad_shapes():
-    with pytest.raises(InputError, match=r'P must have shape \(3, 4\)'):
+    with pytest.raises(InputError, match=r'P must be a finite 3x4 matrix, got shape'):
         project(np.eye(3), np.ones((2, 4)))
     with pytest.raises(InputError, match=r'points must have shape'):
         project(np.eye(3, 4), np.ones((2, 5)))
