@@ -1,5 +1,10 @@
 """The rclpy nodes of projective_servo: thin shells that turn messages into core arrays and back.
 
-One module per node (a Node subclass and ``main``); :mod:`.conversions` holds every
-message <-> array conversion, so that each wire format has one obvious place.
+One module per node (a Node subclass and ``main``); the pieces every node shares, each in one place:
+
+* :mod:`.parameters`: the node's ROS parameters declared from its settings dataclasses
+  (:mod:`projective_servo.settings`: one field per setting), validated before they are applied;
+* :mod:`.running`: :func:`~.running.run_node`, every ``main()`` (signals, exit codes);
+* :mod:`.conversions`: every message <-> array conversion, and the ``~/status`` DiagnosticStatus;
+* :mod:`projective_servo.topics`: every topic, service and node name.
 """

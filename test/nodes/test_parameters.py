@@ -12,20 +12,12 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_dict_from_yaml_file
 
+from projective_servo.launching import NODE_MODULES
 from projective_servo.nodes.parameters import NodeParameters
 from projective_servo.resources import config_file
 from projective_servo.servo import ServoConfig
 from projective_servo.settings import SettingError, build, setting, settings_of
 
-#: executable -> (module, node name): every node with a parameter file
-NODES = {
-    'servo_node': ('projective_servo.nodes.servo_node', 'servo'),
-    'tracker_node': ('projective_servo.nodes.tracker_node', 'feature_tracker'),
-    'calibrator_node': ('projective_servo.nodes.calibrator_node', 'calibrator'),
-    'recorder_node': ('projective_servo.nodes.recorder_node', 'bag_recorder'),
-    'player_node': ('projective_servo.nodes.player_node', 'bag_player'),
-    'sim_node': ('sim_bridge.sim_node', 'stereo_arm_sim'),
-}
 JOINTS = ('a', 'b', 'c')
 
 
@@ -104,9 +96,9 @@ def _comment_of(text: str, name: str) -> str:
     return ' '.join(out)
 
 
-@pytest.mark.parametrize('executable', sorted(NODES))
+@pytest.mark.parametrize('executable', sorted(NODE_MODULES))
 def test_config_file_values_are_the_declared_defaults_or_documented_overrides(executable):
-    module_name, node_name = NODES[executable]
+    module_name, node_name = NODE_MODULES[executable]
     module = importlib.import_module(module_name)
     path = config_file(f'{executable}.yaml')
     # rclpy's own loader: values typed as a node receives them (integer arrays as array.array)

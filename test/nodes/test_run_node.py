@@ -15,19 +15,13 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from projective_servo.bag import BagWriter, qos_profile
-from projective_servo.launching import NodeProcess
+from projective_servo.launching import NODE_MODULES, NodeProcess
 from projective_servo.nodes.running import EXIT_CONFIGURATION, EXIT_OK, run_node
 from projective_servo.testing import spin_until
 
-#: executable module -> (node name, one of its float parameters): every node's executable
-MODULES = {
-    'projective_servo.nodes.servo_node': ('servo', 'gain'),
-    'projective_servo.nodes.tracker_node': ('feature_tracker', 'pixel_noise_sigma'),
-    'projective_servo.nodes.calibrator_node': ('calibrator', 'move_duration'),
-    'projective_servo.nodes.recorder_node': ('bag_recorder', 'discovery_period'),
-    'projective_servo.nodes.player_node': ('bag_player', 'rate'),
-    'sim_bridge.sim_node': ('stereo_arm_sim', 'pixel_noise_sigma'),
-}
+#: executable -> one of its float parameters
+FLOAT_PARAMETER = {'servo_node': 'gain', 'tracker_node': 'pixel_noise_sigma', 'calibrator_node': 'move_duration',
+                   'recorder_node': 'discovery_period', 'player_node': 'rate', 'sim_node': 'pixel_noise_sigma'}
 
 
 def ctrl_c(proc: NodeProcess, timeout: float = 30.0) -> int:
@@ -39,10 +33,11 @@ def ctrl_c(proc: NodeProcess, timeout: float = 30.0) -> int:
         proc.stop()
 
 
-@pytest.mark.parametrize('module', sorted(MODULES))
-def test_a_bad_parameter_is_one_line_and_exit_code_2(module, ros_domain, tmp_path):
+@pytest.mark.parametrize('executable', sorted(NODE_MODULES))
+def test_a_bad_parameter_is_one_line_and_exit_code_2(executable, ros_domain, tmp_path):
     """The same contract for every node: '<node>: cannot start: <parameter>: ...', no traceback."""
-    node_name, name = MODULES[module]
+    module, node_name = NODE_MODULES[executable]
+    name = FLOAT_PARAMETER[executable]
     proc = NodeProcess(module, '--ros-args', '-p', f'{name}:=abc', log_path=tmp_path / 'node.log')
     try:
         code = proc.proc.wait(60)
