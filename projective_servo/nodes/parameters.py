@@ -24,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.parameter import Parameter
 
 from ..errors import ProjectiveServoError
 from ..settings import Setting, SettingError, build, rename_fields, settings_of
@@ -133,6 +134,10 @@ class NodeParameters:
         changes = {p.name: p.value for p in params if p.name in self._owner}
         if not changes:
             return SetParametersResult(successful=True)
+        unset = sorted(p.name for p in params if p.name in self._owner and p.type_ == Parameter.Type.NOT_SET)
+        if unset:       # a dynamically typed parameter set to "not set" would be undeclared
+            return SetParametersResult(successful=False, reason=f'{", ".join(unset)}: cannot be unset; '
+                                                                'give a value (an empty list [] for none)')
         try:
             candidate = dict(self._values)
             for schema in {self._owner[n] for n in changes}:
