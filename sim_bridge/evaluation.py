@@ -19,7 +19,11 @@ from projective_servo.features import StereoFeatures
 
 from .world import StereoArmWorld
 
-__all__ = ['feature_errors', 'joint_error_bound', 'tool_pose_error', 'true_image_jacobian']
+__all__ = ['RANK_TOLERANCE', 'feature_errors', 'joint_error_bound', 'tool_pose_error', 'true_image_jacobian']
+
+#: Singular values of a true image Jacobian below this fraction of the largest are zero (central
+#: differences leave ~1e-10 where the true value is 0).
+RANK_TOLERANCE = 1e-7
 
 
 def _stack(world: StereoArmWorld, q, markers) -> np.ndarray:
@@ -56,9 +60,13 @@ def joint_error_bound(world: StereoArmWorld, q, sigma: float, markers=None, fram
     if not np.isfinite(sigma) or sigma < 0 or frames < 1:
         raise InputError(f'joint_error_bound: need sigma >= 0 and frames >= 1, got {sigma}, {frames}')
     J = true_image_jacobian(world, q, markers)
-    JtJ = J.T @ J
-    inverse = np.linalg.inv(JtJ) if np.linalg.matrix_rank(J) == J.shape[1] else np.linalg.pinv(JtJ, hermitian=True)
-    return sigma / np.sqrt(frames) * np.sqrt(np.diag(inverse))
+    _, s, Vt = np.linalg.svd(J, full_matrices=False)
+    keep = s > RANK_TOLERANCE * s[0]
+    if keep.all():
+        variance = np.diag(np.linalg.inv(J.T @ J))
+    else:      # (J^T J)^+ = V S^-2 V^T over the directions the images see
+        variance = ((Vt[keep] / s[keep, None]) ** 2).sum(axis=0)
+    return sigma / np.sqrt(frames) * np.sqrt(variance)
 
 
 def tool_pose_error(world: StereoArmWorld, q, q_ref) -> tuple[float, float]:

@@ -42,6 +42,13 @@ def add_arguments(parser):
     parser.add_argument('--task', action='append', default=None,
                         help='scene task (repeatable; default bent_paper where the scene has it, else its tasks '
                              'that move: the PUMA\'s "paper" task straddles the elbow singularity)')
+    parser.add_argument('--random', type=int, default=10, metavar='N',
+                        help='N random start/goal pairs per scene (tasks random-<k>, drawn from --task-seed; '
+                             'default 10)')
+    parser.add_argument('--task-seed', type=int, default=0, help='seed of the random tasks (default 0)')
+    parser.add_argument('--no-hard', action='store_true',
+                        help='leave out the named hard cases (large rotation about an optical axis, large motion in '
+                             'depth, start near a singularity, the 3-marker local minima)')
     parser.add_argument('--zero-task', default=None,
                         help='scene task whose start is the acquisition\'s zero reference (default bent_home, '
                              'else home)')
@@ -73,6 +80,8 @@ def _check(args):
         raise InputError(f'--gain must be a finite number > 0, got {args.gain}')
     if args.max_frames < 1:
         raise InputError(f'--max-frames must be >= 1, got {args.max_frames}')
+    if args.random < 0:
+        raise InputError(f'--random must be >= 0, got {args.random}')
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f'--jobs must be >= 1, got {args.jobs}')
     for scene in args.scene or ():
@@ -80,9 +89,9 @@ def _check(args):
             raise InputError(f'--scene: no scene file {scene}')
 
 
-def _scene_tasks(world, args):
-    """The tasks of one scene (named ones checked against the scene, which names what is missing)."""
-    from sim_bridge.study.tasks import default_named_tasks, named_tasks
+def _scene_tasks(world, args, settings):
+    """The tasks of one scene: named (checked against the scene, which names what is missing), hard, random."""
+    from sim_bridge.study.tasks import default_named_tasks, hard_tasks, named_tasks, random_tasks
 
     from ..errors import InputError
     names = world.scene.task_names
@@ -93,7 +102,13 @@ def _scene_tasks(world, args):
     if too_many:
         raise InputError(f'--markers: {too_many} exceed the {len(world.scene.markers)} markers of scene '
                          f'{world.scene.name!r}')
-    return named_tasks(world, args.task) if args.task else default_named_tasks(world)
+    tasks = named_tasks(world, args.task) if args.task else default_named_tasks(world)
+    if not args.no_hard:
+        tasks += [t for t in hard_tasks(world, settings) if t.name not in {u.name for u in tasks}]
+    try:
+        return tasks + random_tasks(world, args.random, args.task_seed, settings)
+    except RuntimeError as exc:
+        raise InputError(f'--random: {exc}') from None
 
 
 def _cases(args, methods, settings):
@@ -104,7 +119,7 @@ def _cases(args, methods, settings):
     for scene in args.scene or shipped_scenes():
         scene = str(Path(scene).resolve())
         with StereoArmWorld(scene, render=False) as world:
-            tasks = _scene_tasks(world, args)
+            tasks = _scene_tasks(world, args, settings)
         for noise in args.noise:
             for task in tasks:
                 for sigma in args.sigma:
@@ -116,7 +131,8 @@ def _cases(args, methods, settings):
 
 def run(args) -> int:
     _check(args)
-    from sim_bridge.study import StudySettings, method_names, run_cases, summarize, write_report
+    from sim_bridge.study import StudySettings, method_names, run_cases, write_report
+    from sim_bridge.study.report import success_rows
 
     from ..errors import InputError
 
@@ -134,8 +150,8 @@ def run(args) -> int:
     command = 'projective-servo ' + ' '.join(sys.argv[1:]) if sys.argv[1:] else 'projective-servo reproduce'
     path = write_report(results, out, settings, command=command)
     print(f'reproduce: {len(results)} runs in {seconds:.0f} s; report {path}')
-    for r in summarize(results):
-        print(f'  {r["method"]:17s} sigma {r["sigma"]:<4g} markers {r["markers"]}: success '
-              f'{100 * r["success_rate"]:.0f}%, iterations {r["iterations"]:.0f}, error/bound (median of max) '
-              f'{r["ratio_max"]:.2f}')
+    for r in success_rows(results, by=('scene', 'markers')):
+        print(f'  {r["scene"]} {r["noise"]} noise {r["method"]:17s} sigma {r["sigma"]:<4g} markers {r["markers"]}: '
+              f'success {100 * r["success_rate"]:.0f}% of {r["runs"]}, iterations {r["iterations"]:.0f}, '
+              f'error/bound (median of max) {r["ratio_max_median"]:.2f}')
     return 0

@@ -28,7 +28,7 @@ from projective_servo.servo import (
 )
 
 from ..baselines import BroydenJacobian, TrueJacobian, explore_jacobian
-from ..evaluation import joint_error_bound, true_image_jacobian
+from ..evaluation import RANK_TOLERANCE, joint_error_bound, true_image_jacobian
 from ..world import StereoArmWorld
 
 __all__ = [
@@ -481,7 +481,9 @@ def _prepare(world, task, sigma, markers, seed, noise, settings) -> _Case:
     J = true_image_jacobian(world, q_goal, index)
     n = world.n_joints
     # the joint error that moves the image: all of it unless the arm is redundant for these markers
-    row_space = np.eye(n) if np.linalg.matrix_rank(J) == n else np.linalg.pinv(J) @ J
+    _, sv, Vt = np.linalg.svd(J, full_matrices=False)
+    seen = Vt[sv > RANK_TOLERANCE * sv[0]]
+    row_space = np.eye(n) if len(seen) == n else seen.T @ seen
     bound = np.degrees(joint_error_bound(world, q_goal, sigma, index))
     servo_sigma = sigma if noise == 'loop' else 0.0
     frames = settings.goal_frames if noise == 'loop' else 1
@@ -529,7 +531,8 @@ def _record(world, method, case: _Case, run: dict, exploration: int, info: dict,
     def deg_error(q):
         return np.degrees(np.abs(case.row_space @ (q - case.q_goal)))
     err = deg_error(run['q_final'])
-    success = bool(run['converged'] and (err / case.bound).max() <= settings.success_ratio)
+    with np.errstate(divide='ignore', invalid='ignore'):        # a noise-free bound is 0
+        success = bool(run['converged'] and (err / case.bound).max() <= settings.success_ratio)
     return RunResult(
         method=method, task=case.task.name, sigma=case.sigma, markers=case.markers, seed=case.seed,
         state=run['state'], converged=bool(run['converged']), success=success, iterations=run['iterations'],

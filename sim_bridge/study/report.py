@@ -10,20 +10,23 @@ import numpy as np
 
 from .core import FRAME_PERIOD, PAPER_ERRORS_DEG, PAPER_ITERATIONS, StudySettings, noise_floor_ratio
 
-__all__ = ['findings', 'markdown_table', 'plot_decay', 'plot_joints', 'summarize', 'write_report']
+__all__ = ['dq20_rows', 'dq20_table', 'findings', 'markdown_table', 'plot_decay', 'plot_error_bound', 'plot_joints',
+           'plot_success', 'ratio_max', 'success_rows', 'success_table', 'summarize', 'write_report']
 
 
 def summarize(results) -> list[dict]:
-    """Per (method, sigma, markers): medians over seeds, in the order first seen."""
+    """Per (scene, noise, method, sigma, markers): medians over seeds and tasks, in the order first seen."""
     groups: dict = {}
     for r in results:
-        groups.setdefault((r.method, r.sigma, r.markers), []).append(r)
+        groups.setdefault((r.scene, r.noise, r.method, r.sigma, r.markers), []).append(r)
     rows = []
-    for (method, sigma, markers), rs in groups.items():
-        err = np.array([r.joint_error_deg for r in rs])
-        bound = np.array([r.bound_deg for r in rs])
+    for (scene, noise, method, sigma, markers), rs in groups.items():
+        err = np.array([r.joint_error_deg for r in rs], dtype=float)
+        bound = np.array([r.bound_deg for r in rs], dtype=float)
         conv = [r.iterations for r in rs if r.converged]
         model_err = [r.info['model_error_px'] for r in rs if 'model_error_px' in r.info]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            ratio = err / bound
         rows.append({'method': method, 'sigma': sigma, 'markers': markers, 'runs': len(rs),
                      'success_rate': float(np.mean([r.success for r in rs])),
                      'converged_rate': float(np.mean([r.converged for r in rs])),
@@ -31,13 +34,13 @@ def summarize(results) -> list[dict]:
                      'exploration_frames': int(np.median([r.exploration_frames for r in rs])),
                      'joint_error_deg': np.median(err, axis=0).tolist(),
                      'bound_deg': np.median(bound, axis=0).tolist(),
-                     'ratio_max': float(np.median((err / bound).max(axis=1))),
-                     'ratio_median': float(np.median(err / bound)),
+                     'ratio_max': float(np.median([ratio_max(r) for r in rs])),
+                     'ratio_median': float(np.nanmedian(ratio)) if np.isfinite(ratio).any() else float('nan'),
                      'model_error_px': float(np.median(model_err)) if model_err else float('nan'),
                      'image_path_deviation_px': float(np.nanmedian([r.image_path_deviation_px for r in rs]))
                      if any(np.isfinite(r.image_path_deviation_px) for r in rs) else float('nan'),
                      'states': {st: sum(r.state == st for r in rs) for st in sorted({r.state for r in rs})},
-                     'task': rs[0].task})
+                     'task': rs[0].task, 'scene': scene, 'noise': noise})
     return rows
 
 
@@ -183,8 +186,181 @@ def plot_joints(results, path, title: str = '') -> Path:
     return path
 
 
+# -- tables over scenes and task families -------------------------------------------------------
+
+def ratio_max(r) -> float:
+    """The largest |joint error| / bound of a run (inf when it has none: a failed run)."""
+    with np.errstate(divide='ignore', invalid='ignore'):
+        ratio = r.ratio
+    ratio = ratio[np.isfinite(ratio)]
+    return float(ratio.max()) if len(ratio) else float('inf')
+
+
+def success_rows(results, by=('scene', 'task_family')) -> list[dict]:
+    """Per (``by`` attributes..., noise, method, sigma): runs, success and converged rates, median iterations,
+    the median and 90th percentile of max error/bound, and the final states."""
+    groups: dict = {}
+    for r in results:
+        groups.setdefault(tuple(getattr(r, k) for k in by) + (r.noise, r.method, r.sigma), []).append(r)
+    rows = []
+    for key, rs in groups.items():
+        ratios = np.array([ratio_max(r) for r in rs])
+        conv = [r.iterations for r in rs if r.converged]
+        rows.append({**dict(zip(by, key)), 'noise': key[-3], 'method': key[-2], 'sigma': key[-1], 'runs': len(rs),
+                     'success_rate': float(np.mean([r.success for r in rs])),
+                     'converged_rate': float(np.mean([r.converged for r in rs])),
+                     'iterations': float(np.median(conv)) if conv else float('nan'),
+                     'ratio_max_median': float(np.median(ratios)), 'ratio_max_p90': float(np.quantile(ratios, 0.9)),
+                     'states': {st: sum(r.state == st for r in rs) for st in sorted({r.state for r in rs})}})
+    return rows
+
+
+def success_table(rows, by=('scene', 'task_family')) -> str:
+    """:func:`success_rows` as markdown."""
+    head = ('| ' + ' | '.join(b.replace('_', ' ') for b in by) + ' | noise | method | sigma (px) | runs | success '
+            '| converged | iterations (median) | max error/bound (median; 90 %) | final states |\n'
+            '|' + '---|' * (len(by) + 9) + '\n')
+    lines = []
+    for r in rows:
+        it = f'{r["iterations"]:.0f}' if np.isfinite(r['iterations']) else '-'
+        states = ', '.join(f'{k} {v}' for k, v in r['states'].items())
+        lines.append('| ' + ' | '.join(str(r[b]) for b in by) + f' | {r["noise"]} | {r["method"]} | {r["sigma"]:g} | '
+                     f'{r["runs"]} | {100 * r["success_rate"]:.1f}% | {100 * r["converged_rate"]:.1f}% | {it} | '
+                     f'{r["ratio_max_median"]:.2f}; {r["ratio_max_p90"]:.2f} | {states} |')
+    return head + '\n'.join(lines) + '\n'
+
+
+def dq20_rows(results) -> list[dict]:
+    """Per (scene, task, method, sigma, markers) of the ``acquisition``-noise runs: median |dq| per joint after
+    exactly :data:`PAPER_ITERATIONS` iterations (deg), and the runs."""
+    groups: dict = {}
+    for r in results:
+        if r.noise == 'acquisition' and r.dq20_deg:
+            groups.setdefault((r.scene, r.task, r.method, r.sigma, r.markers), []).append(r)
+    return [{'scene': k[0], 'task': k[1], 'method': k[2], 'sigma': k[3], 'markers': k[4], 'runs': len(rs),
+             'dq20_deg': np.median(np.array([r.dq20_deg for r in rs], dtype=float), axis=0).tolist(),
+             'success_rate': float(np.mean([r.success for r in rs]))} for k, rs in groups.items()]
+
+
+def dq20_table(rows) -> str:
+    """:func:`dq20_rows` beside the paper's final errors (its 20 iterations, 3 markers)."""
+    head = ('| scene | task | method | sigma (px) | markers | runs | median |dq| after 20 iterations (deg) |\n'
+            '|---|---|---|---|---|---|---|\n')
+    lines = []
+    for sigma in sorted({r['sigma'] for r in rows}, reverse=True):
+        if sigma in PAPER_ERRORS_DEG:
+            lines.append(f'| paper (Ruf & Horaud 1999) | its own | its own | {sigma:g} | 3 | 1 | '
+                         f'{_fmt(PAPER_ERRORS_DEG[sigma])} |')
+        for r in rows:
+            if r['sigma'] == sigma:
+                lines.append(f'| {r["scene"]} | {r["task"]} | {r["method"]} | {sigma:g} | {r["markers"]} | {r["runs"]} '
+                             f'| {_fmt(r["dq20_deg"], 3)} |')
+    return head + '\n'.join(lines) + '\n'
+
+
+# -- figures over scenes --------------------------------------------------------------------------
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_success(results, path) -> Path:
+    """Success rate per method (bars) and scene (groups), every task and noise level pooled."""
+    plt = _pyplot()
+    results = list(results)
+    scenes = list(dict.fromkeys(r.scene for r in results))
+    methods = list(dict.fromkeys(r.method for r in results))
+    width = 0.8 / max(1, len(methods))
+    fig, ax = plt.subplots(figsize=(1.6 + 1.8 * len(scenes), 3.4))
+    for j, m in enumerate(methods):
+        rates = [np.mean([r.success for r in results if r.scene == s and r.method == m] or [np.nan]) for s in scenes]
+        ax.bar(np.arange(len(scenes)) + (j - (len(methods) - 1) / 2) * width, 100 * np.array(rates), width, label=m)
+    ax.set_xticks(np.arange(len(scenes)), scenes, fontsize=8)
+    ax.set_ylabel('success (%)')
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=7, loc='lower right')
+    ax.grid(True, axis='y', alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_error_bound(results, path, success_ratio: float) -> Path:
+    """Distribution (box plots, log scale) of each run's max final error/bound, per scene and method."""
+    plt = _pyplot()
+    results = list(results)
+    scenes = list(dict.fromkeys(r.scene for r in results))
+    methods = list(dict.fromkeys(r.method for r in results))
+    fig, axes = plt.subplots(1, len(scenes), figsize=(0.6 + 3.6 * len(scenes), 3.4), squeeze=False, sharey=True)
+    for ax, s in zip(axes[0], scenes):
+        data = [np.clip([ratio_max(r) for r in results if r.scene == s and r.method == m], 1e-3, 1e4)
+                for m in methods]
+        ax.boxplot(data, whis=(5, 95), showfliers=True, flierprops={'markersize': 2})
+        ax.set_xticks(np.arange(1, len(methods) + 1), methods, rotation=35, ha='right', fontsize=7)
+        ax.set_yscale('log')
+        ax.axhline(success_ratio, color='r', ls='--', lw=1)
+        ax.set_title(s, fontsize=9)
+        ax.grid(True, axis='y', which='both', alpha=0.3)
+    axes[0][0].set_ylabel('max |final error| / CR bound')
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+# -- the report -----------------------------------------------------------------------------------
+
+def _calibration_lines(results) -> list[str]:
+    seen, lines = set(), []
+    for r in results:
+        key = (r.scene, r.method, r.sigma, r.seed)
+        if not r.method.startswith('projective-') or key in seen:
+            continue
+        seen.add(key)
+        i = r.info
+        figures = (f'{i.get("views", 0)} views, RMS {i.get("calibration_rms_px", float("nan")):.3f} px, '
+                   f'{i.get("seconds", 0):.1f} s')
+        if i.get('replaced_views_deg'):
+            figures += '; views replaced (markers out of view): ' + ', '.join(
+                f'{a} -> {b}' for a, b in i['replaced_views_deg'])
+        if i.get('dropped_views_deg'):
+            figures += f'; dropped views (too few markers seen) {i["dropped_views_deg"]}'
+        if i.get('calibration_error'):
+            figures += f'; FAILED: {i["calibration_error"]}'
+        lines.append(f'- {r.scene}, {r.method}, sigma {r.sigma:g}, seed {r.seed}: {figures}')
+    return lines
+
+
+def _case_figures(results, out: Path) -> list[str]:
+    """Decay (Fig. 5) and joint (Fig. 4) plots of the first named task of each scene, first seed, per case."""
+    parts = []
+    first = {}
+    for r in results:
+        first.setdefault(r.scene, (r.task, r.noise))
+    cases: dict = {}
+    for r in results:
+        if (r.task, r.noise) == first[r.scene]:
+            cases.setdefault((r.scene, r.sigma, r.markers), []).append(r)
+    for (scene, sigma, markers), rs in cases.items():
+        seed = min(r.seed for r in rs)
+        sel = [r for r in rs if r.seed == seed]
+        tag = f'{scene}_sigma{sigma:g}_markers{markers}'
+        title = f'{scene} {sel[0].task} ({sel[0].noise} noise), sigma = {sigma:g} px, {markers} markers, seed {seed}'
+        plot_decay(sel, out / f'decay_{tag}.png', title)
+        plot_joints(sel, out / f'joints_{tag}.png', title + ': joint trajectories')
+        parts.append(f'![decay {tag}](decay_{tag}.png)\n')
+        parts.append(f'![joints {tag}](joints_{tag}.png)\n')
+    return parts
+
+
 def write_report(results, out_dir, settings: StudySettings | None = None, command: str = '') -> Path:
-    """report.md (the table, per-case details, decay plots) and results.json into ``out_dir``."""
+    """report.md (tables per scene and task family, figures) and results.json into ``out_dir``."""
     settings = settings or StudySettings()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -192,47 +368,36 @@ def write_report(results, out_dir, settings: StudySettings | None = None, comman
     rows = summarize(results)
     (out / 'results.json').write_text(json.dumps({'settings': asdict(settings), 'summary': rows,
                                                   'runs': [r.to_dict() for r in results]}, indent=1))
-    task = results[0].task if results else '?'
-    parts = [f'# Reproduction of Ruf & Horaud 1999, section 6 (task {task!r})\n']
+    scenes = list(dict.fromkeys(r.scene for r in results))
+    parts = [f'# Reproduction of Ruf & Horaud 1999, section 6: scenes {", ".join(scenes) or "-"}\n']
     if command:
         parts.append(f'Command: `{command}`\n')
     parts.append(_study_doc().split('\n\n', 1)[1].split('Everything is deterministic')[0].strip() + '\n')
-    parts.append('## Results (medians over seeds)\n')
-    parts.append(markdown_table(rows, settings))
-    lines = findings(rows)
-    if lines:
-        parts.append('## Findings\n')
-        parts.append('\n'.join(lines) + '\n')
-    parts.append('## Image error decay (Fig. 5) and joint trajectories (Fig. 4), first seed of each case\n')
-    cases: dict = {}
-    for r in results:
-        cases.setdefault((r.sigma, r.markers), []).append(r)
-    for (sigma, markers), rs in cases.items():
-        first = min(r.seed for r in rs)
-        sel = [r for r in rs if r.seed == first]
-        name = f'decay_sigma{sigma:g}_markers{markers}.png'
-        plot_decay(sel, out / name, f'{task}, sigma = {sigma:g} px, {markers} markers, seed {first}')
-        parts.append(f'![decay sigma {sigma:g} markers {markers}]({name})\n')
-        joints = f'joints_sigma{sigma:g}_markers{markers}.png'
-        plot_joints(sel, out / joints, f'{task}, sigma = {sigma:g} px, {markers} markers, seed {first}: joint '
-                    f'trajectories')
-        parts.append(f'![joints sigma {sigma:g} markers {markers}]({joints})\n')
+    parts.append('## Success per scene and task family\n')
+    parts.append(success_table(success_rows(results)))
+    parts.append('## Success per task family, all scenes\n')
+    parts.append(success_table(success_rows(results, by=('task_family',)), by=('task_family',)))
+    if results:
+        plot_success(results, out / 'success.png')
+        plot_error_bound(results, out / 'error_bound.png', settings.success_ratio)
+        parts.append(f'![success per method and scene](success.png)\n\n![max final error / bound per run; dashed: '
+                     f'the success limit {settings.success_ratio:g}](error_bound.png)\n')
+    dq = dq20_rows(results)
+    if dq:
+        parts.append('## Noise in the acquisition only: |dq| after 20 iterations\n')
+        parts.append(dq20_table(dq))
+    for scene in scenes:
+        for noise in dict.fromkeys(r['noise'] for r in rows if r['scene'] == scene):
+            mine = [r for r in rows if r['scene'] == scene and r['noise'] == noise]
+            parts.append(f'## {scene}, {noise} noise: medians over seeds and tasks\n')
+            parts.append(markdown_table(mine, settings))
+            lines = findings(mine)
+            if lines:
+                parts.append('\n'.join(lines) + '\n')
+    parts.append('## Image error decay (Fig. 5) and joint trajectories (Fig. 4)\n')
+    parts.extend(_case_figures(results, out))
     parts.append('## Calibrations\n')
-    seen = set()
-    for r in results:
-        if r.method.startswith('projective-') and (r.method, r.sigma, r.seed) not in seen:
-            seen.add((r.method, r.sigma, r.seed))
-            i = r.info
-            figures = (f'{i["views"]} views, RMS {i.get("calibration_rms_px", float("nan")):.3f} px, model error '
-                       f'on the path {i.get("model_error_px", float("nan")):.2f} px, {i.get("seconds", 0):.1f} s')
-            if i.get('replaced_views_deg'):
-                figures += '; views replaced (markers out of view): ' + ', '.join(
-                    f'{a} -> {b}' for a, b in i['replaced_views_deg'])
-            if i.get('dropped_views_deg'):
-                figures += f'; dropped views (too few markers seen) {i["dropped_views_deg"]}'
-            if i.get('calibration_error'):
-                figures += f'; FAILED: {i["calibration_error"]}'
-            parts.append(f'- {r.method}, sigma {r.sigma:g}, seed {r.seed}: {figures}')
+    parts.extend(_calibration_lines(results))
     parts.append('')
     path = out / 'report.md'
     path.write_text('\n'.join(parts) + '\n')

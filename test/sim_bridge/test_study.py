@@ -119,12 +119,18 @@ def test_report_table_and_plots(paper_case, tmp_path):
     path = write_report(paper_case, tmp_path, command='test')
     text = path.read_text()
     assert "Why the ``bent_*`` tasks: the scene's ``paper`` task" in text     # which task and why
-    assert 'bent_paper' in text and 'decay_sigma0.5_markers3.png' in text and 'joints_sigma0.5_markers3.png' in text
-    assert '## Findings' in text and '- projective-paper at 0.5 px, 3 markers: success 100% (calibrated 100%)' in text
-    for name in ('decay_sigma0.5_markers3.png', 'joints_sigma0.5_markers3.png'):
+    assert '| puma560_paper | named | loop | projective-multi | 0.5 | 1 | 100.0% | 100.0% |' in text
+    assert '- projective-paper at 0.5 px, 3 markers: success 100% (calibrated 100%)' in text
+    assert '## Noise in the acquisition only' not in text                   # no such runs
+    names = ['decay_puma560_paper_sigma0.5_markers3.png', 'joints_puma560_paper_sigma0.5_markers3.png',
+             'success.png', 'error_bound.png']
+    for name in names:
+        assert f']({name})' in text
         assert (tmp_path / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     data = json.loads((tmp_path / 'results.json').read_text())
     assert len(data['runs']) == 3 and data['summary'][1]['method'] == 'projective-paper'
+    assert data['runs'][0]['scene'] == 'puma560_paper' and data['runs'][0]['noise'] == 'loop'
+    assert len(data['runs'][0]['dq20_deg']) == 6
     RunResult(**data['runs'][0])                          # round trip of the stored runs
 
 
@@ -133,10 +139,11 @@ def test_reproduce_command(tmp_path, capsys):
     puma = str(config_file('scene_puma.yaml'))
     rc = cli_main(['reproduce', '--scene', puma, '--seeds', '1', '--sigma', '0.5', '--markers', '7', '--protocol',
                    'paper', '--methods', 'calibrated', 'projective-paper', '--task', 'bent_small', '--out', str(out),
-                   '--quiet', '--jobs', '1'])
+                   '--quiet', '--jobs', '1', '--random', '0', '--no-hard'])
     assert rc == 0
-    assert (out / 'report.md').is_file() and (out / 'decay_sigma0.5_markers7.png').is_file()
-    assert 'projective-paper  sigma 0.5  markers 7: success 100%' in capsys.readouterr().out
+    assert (out / 'report.md').is_file() and (out / 'decay_puma560_paper_sigma0.5_markers7.png').is_file()
+    line = 'puma560_paper loop noise projective-paper  sigma 0.5  markers 7: success 100% of 1'
+    assert line in capsys.readouterr().out
     assert cli_main(['reproduce', '--scene', puma, '--task', 'nowhere', '--out', str(out)]) == 2
     assert "no task 'nowhere' in scene 'puma560_paper'" in capsys.readouterr().err
     # the default scenes are every shipped one: a PUMA task is not in the KUKA's scene
