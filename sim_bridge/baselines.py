@@ -24,6 +24,18 @@ Jacobian differs.
   baseline"). A Broyden servo's fixed point is where ``J_est^+ e = 0``: with an inexact estimate the
   noise of the goal leaks into the joints (BENCHMARKS.md, "Reproduction study", gives its errors).
 
+* :class:`RLSBroydenJacobian` -- "broyden-rls": the strongest uncalibrated variant implemented here,
+  from the published descriptions of two refinements of the plain update. (1) The exponentially
+  weighted recursive-least-squares Broyden update (Hosoda & Asada, IROS 1994; Piepmeier, McMurray &
+  Lipkin, IEEE T-RA 2004, its static-target form): ``J`` minimises ``sum_i lambda^(k-i) |ds_i - J dq_i|^2``
+  over all past steps instead of fitting the last one exactly, through
+  ``J += (ds - J dq) dq^T P / (lambda + dq^T P dq)``, ``P = (P - P dq dq^T P / (lambda + dq^T P dq)) / lambda``,
+  so one noisy step moves the estimate only as far as the past steps allow. (2) A trust region on the
+  joint step (Jagersand, Fuentes & Nelson, ICRA 1997): the commanded motion per frame is capped at a
+  radius that doubles when the estimate predicted the last image change well (agreement > 0.75) and
+  halves when it did not (< 0.25), so a bad estimate cannot throw the arm far. Same exploration and
+  noise gate as the plain one.
+
 The projective servo itself (the paper's method) uses a :class:`~projective_servo.model.ProjectiveModel`
 learned by :func:`projective_servo.calibration.calibrate` (see :mod:`sim_bridge.study`).
 """
@@ -37,7 +49,7 @@ from projective_servo.features import StereoFeatures
 from .evaluation import true_image_jacobian
 from .world import StereoArmWorld
 
-__all__ = ['BroydenJacobian', 'JacobianProvider', 'TrueJacobian', 'explore_jacobian']
+__all__ = ['BroydenJacobian', 'JacobianProvider', 'RLSBroydenJacobian', 'TrueJacobian', 'explore_jacobian']
 
 
 class JacobianProvider:
@@ -170,6 +182,75 @@ class BroydenJacobian(JacobianProvider):
         self.J[ok] += self.alpha * np.outer(ds[ok] - predicted, dq) / dqdq
         self.updates += 1
         return True
+
+
+class RLSBroydenJacobian(BroydenJacobian):
+    """Exponentially weighted RLS Broyden estimate with a trust region on the joint step (see the module).
+
+    Parameters
+    ----------
+    joint_names, kinds, marker_ids, J0, noise_px, min_motion_sigma
+        As :class:`BroydenJacobian`.
+    forgetting : float
+        lambda in (0, 1]: the weight of a step halves after ``log(0.5) / log(lambda)`` further steps.
+    P0 : float
+        Initial inverse information per joint (1 / joint unit^2): ``1 / step^2`` for an exploration of
+        +-step says J0 is worth about one step of that size per joint.
+    radius, min_radius, max_radius : float
+        Trust radius: the largest |joint step| per frame (rad or m), its bounds.
+
+    Attributes
+    ----------
+    P : ndarray, shape (n, n)
+    radius : float
+    """
+
+    def __init__(self, joint_names, kinds, marker_ids, J0, noise_px: float, forgetting: float = 0.95,
+                 P0: float = 1.0, min_motion_sigma: float = 3.0, radius: float = 0.035, min_radius: float = 0.002,
+                 max_radius: float = 0.2):
+        super().__init__(joint_names, kinds, marker_ids, J0, noise_px, 1.0, min_motion_sigma)
+        if not 0 < forgetting <= 1:
+            raise InputError(f'forgetting must be in (0, 1], got {forgetting}')
+        if not (np.isfinite(P0) and P0 > 0):
+            raise InputError(f'P0 must be finite and > 0, got {P0}')
+        if not 0 < min_radius <= radius <= max_radius:
+            raise InputError(f'trust radius: need 0 < min_radius <= radius <= max_radius, got '
+                             f'{min_radius}, {radius}, {max_radius}')
+        self.forgetting = float(forgetting)
+        self.P = np.eye(self.n_joints) * float(P0)
+        self.radius, self.min_radius, self.max_radius = float(radius), float(min_radius), float(max_radius)
+
+    def update(self, ds, dq) -> bool:
+        """RLS update from one measured step (and the trust radius from how well it was predicted)."""
+        ds = np.asarray(ds, dtype=float).reshape(-1)
+        dq = np.asarray(dq, dtype=float).reshape(-1)
+        ok = np.isfinite(ds)
+        if not (dq @ dq > 0) or ok.sum() < self.n_joints:
+            self.skipped += 1
+            return False
+        predicted = self.J[ok] @ dq
+        norm = np.linalg.norm(predicted)
+        if np.sqrt(np.mean(predicted ** 2)) < self.min_motion_sigma * self.noise_px * np.sqrt(2.0):
+            self.skipped += 1
+            return False
+        agreement = 1.0 - np.linalg.norm(ds[ok] - predicted) / norm if norm > 0 else 0.0
+        if agreement > 0.75:
+            self.radius = min(self.max_radius, 2.0 * self.radius)
+        elif agreement < 0.25:
+            self.radius = max(self.min_radius, 0.5 * self.radius)
+        Pdq = self.P @ dq
+        denominator = self.forgetting + dq @ Pdq
+        self.J[ok] += np.outer(ds[ok] - predicted, Pdq) / denominator
+        self.P = (self.P - np.outer(Pdq, Pdq) / denominator) / self.forgetting
+        self.P = 0.5 * (self.P + self.P.T)
+        self.updates += 1
+        return True
+
+    def limit(self, command, frame_period: float) -> np.ndarray:
+        """``command`` (joint velocities) scaled so that no joint moves more than the radius in one frame."""
+        command = np.asarray(command, dtype=float)
+        step = np.abs(command).max() * frame_period
+        return command * (self.radius / step) if step > self.radius else command
 
 
 def _stack(f: StereoFeatures, ids) -> np.ndarray:

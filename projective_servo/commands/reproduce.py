@@ -4,7 +4,8 @@ For every scene, task, noise level, number of servo markers and seed: an acquisi
 7-view protocol and/or the multi-angle protocol -> calibration -> a goal taught by showing -> servoing
 from the task's start, by the projective servo (learned model) and, through the same loop with the
 same features and noise, by a metric stereo IBVS with the true cameras and kinematics
-("calibrated") and by an online Broyden-estimated Jacobian ("broyden", Jagersand & Nelson 1996).
+("calibrated") and by online-estimated Jacobians: plain Broyden ("broyden", Jagersand & Nelson 1996) and
+the exponentially weighted RLS Broyden with a trust region ("broyden-rls").
 Final joint errors are compared with the per-frame Cramer-Rao bound and with the paper's figures.
 
 Writes ``report.md`` (tables, figures), ``results.json`` and PNGs into ``--out``. Runs on the
@@ -53,8 +54,8 @@ def add_arguments(parser):
                         help='scene task whose start is the acquisition\'s zero reference (default bent_home, '
                              'else home)')
     parser.add_argument('--methods', nargs='+', default=None,
-                        help='subset of: calibrated broyden projective-paper projective-multi (default: all for '
-                             'the chosen protocols)')
+                        help='subset of: calibrated broyden broyden-rls projective-paper projective-multi (default: '
+                             'all for the chosen protocols)')
     parser.add_argument('--gain', type=float, default=4.0,
                         help='servo gain lambda of eq. (47), 1/s (the camera runs at 20 frames/s); default 4')
     parser.add_argument('--max-frames', type=int, default=200, help='control updates allowed per run')

@@ -15,8 +15,9 @@ One *case* = (scene, task, pixel noise sigma, number of servo markers, seed, noi
    (eq. 47, damped pseudo-inverse, the same gain, safety layer and convergence test for every
    method), one control update per camera frame (``StereoArmWorld.step``), the same noise stream
    for every method. The methods differ only in the image Jacobian (:mod:`sim_bridge.baselines`):
-   ``calibrated`` (ground truth), ``broyden`` (online estimate), ``projective-paper`` and
-   ``projective-multi`` (the learned model, eq. 46).
+   ``calibrated`` (ground truth), ``broyden`` and ``broyden-rls`` (online estimates: plain rank-one, and
+   exponentially weighted RLS with a trust region), ``projective-paper`` and ``projective-multi`` (the
+   learned model, eq. 46).
 4. **Evaluation** against the truth: final joint error per joint, compared with the per-frame
    Cramer-Rao bound ``sigma sqrt(((J^T J)^-1)_kk)`` of the true image Jacobian at the goal
    (doc/servo_accuracy.md, :func:`sim_bridge.evaluation.joint_error_bound`) and with the

@@ -27,7 +27,7 @@ from projective_servo.servo import (
     average_frames,
 )
 
-from ..baselines import BroydenJacobian, TrueJacobian, explore_jacobian
+from ..baselines import BroydenJacobian, RLSBroydenJacobian, TrueJacobian, explore_jacobian
 from ..evaluation import RANK_TOLERANCE, joint_error_bound, true_image_jacobian
 from ..world import StereoArmWorld
 
@@ -77,8 +77,9 @@ FRAME_PERIOD = 0.05
 
 _STREAMS = {'acquisition': 1, 'goal': 2, 'servo': 3, 'exploration': 4}
 
-#: The uncalibrated baselines (:mod:`sim_bridge.baselines`): plain Broyden.
-BROYDEN_METHODS = ('broyden',)
+#: The uncalibrated baselines (:mod:`sim_bridge.baselines`): plain Broyden, and the exponentially weighted
+#: RLS Broyden with a trust region.
+BROYDEN_METHODS = ('broyden', 'broyden-rls')
 
 
 def stream(seed: int, sigma: float, purpose: str, *extra: int) -> np.random.Generator:
@@ -392,7 +393,8 @@ def servo_loop(world: StereoArmWorld, model, goal, config: ServoConfig, sigma: f
     Parameters
     ----------
     model
-        A ProjectiveModel or a :class:`sim_bridge.baselines.JacobianProvider`.
+        A ProjectiveModel or a :class:`sim_bridge.baselines.JacobianProvider`; one with a
+        ``limit(command, frame_period)`` method has every command passed through it (a trust region).
     q_goal : ndarray (n,), optional
         The goal's true configuration, for the noise-free error trace (default: the start's).
     observer : callable(prev_features, prev_q, features, q), optional
@@ -439,7 +441,8 @@ def servo_loop(world: StereoArmWorld, model, goal, config: ServoConfig, sigma: f
         true_errors.append(true)
         if out.state != ServoState.RUNNING:
             break
-        world.command_velocity(out.command)
+        limit = getattr(model, 'limit', None)        # a trust region (sim_bridge.baselines.RLSBroydenJacobian)
+        world.command_velocity(out.command if limit is None else limit(out.command, world.frame_period))
         world.step()
         commands += 1
         if commands == PAPER_ITERATIONS:
@@ -512,8 +515,16 @@ def _provider(world, method: str, case: _Case, settings: StudySettings, models: 
         # the exploration is Broyden's acquisition: noisy in both noise modes
         J0, used = explore_jacobian(world, case.sigma, stream(case.seed, case.sigma, 'exploration'),
                                     step=np.radians(settings.explore_step_deg), frames=settings.explore_frames)
-        est = BroydenJacobian(world.joint_names, world.joint_kinds, world.marker_ids, J0, noise_px=case.servo_sigma,
-                              alpha=settings.broyden_alpha, min_motion_sigma=settings.broyden_min_motion_sigma)
+        if method == 'broyden':
+            est = BroydenJacobian(world.joint_names, world.joint_kinds, world.marker_ids, J0,
+                                  noise_px=case.servo_sigma, alpha=settings.broyden_alpha,
+                                  min_motion_sigma=settings.broyden_min_motion_sigma)
+        else:
+            est = RLSBroydenJacobian(world.joint_names, world.joint_kinds, world.marker_ids, J0,
+                                     noise_px=case.servo_sigma, forgetting=settings.rls_forgetting,
+                                     P0=1.0 / np.radians(settings.explore_step_deg) ** 2,
+                                     min_motion_sigma=settings.broyden_min_motion_sigma,
+                                     radius=np.radians(settings.trust_radius_deg))
         ids = world.marker_ids
 
         def observe(f0, q0, f1, q1):

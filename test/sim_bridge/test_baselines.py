@@ -4,7 +4,7 @@ import pytest
 
 from projective_servo.errors import InputError
 from projective_servo.servo import ServoConfig, ServoController
-from sim_bridge.baselines import BroydenJacobian, TrueJacobian, explore_jacobian
+from sim_bridge.baselines import BroydenJacobian, RLSBroydenJacobian, TrueJacobian, explore_jacobian
 from sim_bridge.evaluation import true_image_jacobian
 from sim_bridge.study import run_case
 
@@ -88,7 +88,8 @@ def test_true_jacobian_is_the_ground_truth_per_marker(world):
 
 
 @pytest.mark.parametrize('method, task, markers', [
-    ('calibrated', 'bent_small', 7), ('broyden', 'bent_small', 7), ('calibrated', 'bent_paper', 3),
+    ('calibrated', 'bent_small', 7), ('broyden', 'bent_small', 7), ('broyden-rls', 'bent_small', 7),
+    ('calibrated', 'bent_paper', 3),
 ])
 def test_baselines_converge_on_an_easy_task(world, method, task, markers):
     (r,) = run_case(world, task, 0.5, markers, 0, methods=(method,))
@@ -98,5 +99,53 @@ def test_baselines_converge_on_an_easy_task(world, method, task, markers):
     # the noise, not the method, sets the final accuracy: within a few per-frame CR bounds
     limit = 2.0 if method == 'calibrated' else 5.0
     assert r.ratio.max() < limit, (r.joint_error_deg, r.bound_deg)
-    if method == 'broyden':
+    if method.startswith('broyden'):
         assert r.exploration_frames == _exploration_frames(world, 3.0, 2) and r.info['broyden_updates'] > 0
+
+
+def _rls(J0, noise=0.0, **kw):
+    n = J0.shape[1]
+    return RLSBroydenJacobian([f'j{k}' for k in range(n)], ['revolute'] * n, range(J0.shape[0] // 4), J0, noise,
+                              **kw)
+
+
+def test_rls_broyden_recovers_a_linear_map_from_noisy_steps():
+    """Exponentially weighted least squares over all steps: from a wrong start, noisy steps of a linear
+    map give its Jacobian to well within the plain update's accuracy (which fits only the last step)."""
+    rng = np.random.default_rng(3)
+    J_true = rng.normal(size=(12, 6)) * 300
+    J0 = J_true + rng.normal(size=(12, 6)) * 100
+    rls, plain = _rls(J0, P0=1e2, forgetting=0.98), _broyden(J0, noise=0.0, min_motion_sigma=0.0)
+    for _ in range(200):
+        dq = rng.normal(size=6) * 0.02
+        ds = J_true @ dq + rng.normal(size=12) * 0.5
+        assert rls.update(ds, dq) and plain.update(ds, dq)
+    err_rls = np.linalg.norm(rls.J - J_true) / np.linalg.norm(J_true)
+    err_plain = np.linalg.norm(plain.J - J_true) / np.linalg.norm(J_true)
+    assert err_rls < 0.01 and err_rls < 0.3 * err_plain, (err_rls, err_plain)
+    np.testing.assert_allclose(rls.P, rls.P.T)
+    assert np.linalg.eigvalsh(rls.P).min() > 0
+
+
+def test_rls_broyden_trust_region():
+    J = np.eye(12, 6) * 100
+    est = _rls(J, radius=0.02, min_radius=0.005, max_radius=0.04)
+    dq = np.full(6, 0.01)
+    assert est.update(J @ dq, dq) and est.radius == 0.04                   # predicted well: doubled, capped
+    assert est.update(-(J @ dq), dq) and est.radius == 0.02                # predicted badly: halved
+    assert est.update(-(J @ dq), dq) and est.update(-(J @ dq), dq) and est.radius == 0.005   # floor
+    command = np.array([1.0, -2.0, 0.0, 0.0, 0.0, 0.5])                    # rad/s; 0.1 rad in a 0.05 s frame
+    np.testing.assert_allclose(est.limit(command, 0.05), command * 0.005 / 0.1)
+    np.testing.assert_array_equal(est.limit(command * 1e-3, 0.05), command * 1e-3)   # inside: unchanged
+    # noise-sized motion changes neither the estimate nor the radius
+    noisy = _rls(J, noise=0.5)
+    assert not noisy.update(np.ones(12), np.full(6, 1e-4)) and noisy.radius == 0.035 and noisy.skipped == 1
+
+
+def test_rls_broyden_rejects_bad_settings():
+    with pytest.raises(InputError, match='forgetting'):
+        _rls(np.ones((12, 6)), forgetting=1.5)
+    with pytest.raises(InputError, match='P0'):
+        _rls(np.ones((12, 6)), P0=0.0)
+    with pytest.raises(InputError, match='trust radius'):
+        _rls(np.ones((12, 6)), radius=1.0, max_radius=0.5)
