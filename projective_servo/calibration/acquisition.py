@@ -188,6 +188,14 @@ class Acquisition:
             self.command_serial += 1
 
     # -- result -----------------------------------------------------------------------------
+    def measured(self) -> Observations | None:
+        """The views measured so far (also of a failed acquisition), or None before the first."""
+        if not self.views:
+            return None
+        return Observations(self.joints, self.zero_reference, np.array([v[0] for v in self.views]),
+                            np.array([v[1] for v in self.views]), np.array([v[2] for v in self.views]),
+                            marker_ids=self.ids)
+
     def observations(self) -> Observations:
         """The measured views; CalibrationError if the acquisition failed or is not finished."""
         if self.phase == 'failed':

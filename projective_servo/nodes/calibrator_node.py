@@ -9,6 +9,8 @@ Services
     averages ``frames_per_pose`` frames of ``/stereo/features``, then estimates the model. Answers
     with success and a one-paragraph summary (views, reprojection RMS, estimated vs encoder angle
     per joint), or success=false and the reason (a joint that did not move, too few markers, ...).
+    A request during an acquisition is answered at once with success=false (the service runs in a
+    reentrant callback group, so it is never queued behind the running one and never moves the arm).
 Publishes
     ``/joint_trajectory_controller/joint_trajectory`` (trajectory_msgs/JointTrajectory, one point per
     pose); ``/projective_model`` (std_msgs/String holding the model YAML, reliable, transient local:
@@ -18,8 +20,10 @@ Subscribes
     ``/joint_states`` (sensor_msgs/JointState, mapped by joint *name*), ``/stereo/features``
     (sensor_msgs/PointCloud2, the layout of :mod:`projective_servo.features`).
 
-The model is written to ``model_path`` (atomically) and loaded from there at start-up. A failed
-acquisition keeps the previous model published and on disk. Nothing metric is read: no camera
+The model is written to ``model_path`` (atomically) and loaded from there at start-up (an
+unreadable or invalid file, or a directory, is logged and the node runs without a model). A failed
+acquisition keeps the previous model published and on disk and writes the views it measured to
+``observations_path``. Joint readings with NaN or inf are skipped. Nothing metric is read: no camera
 intrinsics, robot description, TF or simulator ground truth.
 """
 from __future__ import annotations
@@ -33,7 +37,7 @@ from pathlib import Path
 import numpy as np
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
@@ -45,7 +49,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from .. import topics
 from ..calibration import calibrate, default_amplitudes, trial_poses
 from ..calibration.acquisition import Acquisition, AcquisitionSettings
-from ..errors import CalibrationError, InputError, ProjectiveServoError
+from ..errors import InputError, ProjectiveServoError
 from ..joints import JOINT_TYPES
 from ..model import ProjectiveModel
 from ..settings import default_of, setting
@@ -185,19 +189,32 @@ class CalibratorNode(Node):
         self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states, 50)
         self.create_subscription(PointCloud2, FEATURES_TOPIC, self._on_features,
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        # reentrant: a second request is answered (refused) while the first awaits its acquisition,
+        # instead of being queued behind it and starting another one when it ends
+        self._busy = False
         self.create_service(Trigger, topics.CALIBRATOR_ACQUIRE, self._on_acquire,
-                            callback_group=MutuallyExclusiveCallbackGroup())
+                            callback_group=ReentrantCallbackGroup())
         self.create_timer(0.05, self._on_timer)
+        self._load_model(self.settings.model_path)
+        self.get_logger().info(f'calibrator ready: joints {self._joint_names()}')
 
-        path = self.settings.model_path
-        if path and Path(path).is_file():
+    def _load_model(self, path: str) -> None:
+        """Load and publish ``model_path`` at start-up; anything wrong with it is logged, not fatal."""
+        if not path:
+            return
+        where = Path(path)
+        if where.is_dir():
+            self.get_logger().error(f'model_path {path!r} is a directory: no model loaded, and a calibrated '
+                                    'model cannot be written there (set model_path to a file name)')
+        elif not where.exists():
+            self.get_logger().info(f'model_path {path!r} does not exist yet: the first acquisition writes it')
+        else:
             try:
                 self.model = ProjectiveModel.load(path)
                 self.model_pub.publish(String(data=self.model.to_yaml()))
                 self.get_logger().info(f'model loaded from {path} and published on {MODEL_TOPIC}')
             except ProjectiveServoError as exc:
-                self.get_logger().error(f'model_path {path!r} not loaded: {exc}')
-        self.get_logger().info(f'calibrator ready: joints {self._joint_names()}')
+                self.get_logger().error(f'model_path {path!r} not loaded, running without a model: {exc}')
 
     # -- parameters -------------------------------------------------------------------------
     def _joint_names(self):
@@ -214,6 +231,11 @@ class CalibratorNode(Node):
         if len(msg.position) != len(msg.name):
             self.get_logger().error(f'{JOINT_STATES_TOPIC} ignored: {len(msg.name)} names, {len(msg.position)} '
                                     'positions', throttle_duration_sec=5.0)
+            return
+        bad = [n for n, p in zip(msg.name, msg.position) if not np.isfinite(p)]
+        if bad:   # one invalid reading must not enter a pose's average: skip the message
+            self.get_logger().warning(f'{JOINT_STATES_TOPIC} skipped: non-finite position of {bad}',
+                                      throttle_duration_sec=5.0)
             return
         for i, name in enumerate(msg.name):
             self._positions[name] = float(msg.position[i])
@@ -271,9 +293,18 @@ class CalibratorNode(Node):
             self.destroy_timer(timer)
 
     async def _on_acquire(self, request, response):
-        if self._future is not None:
-            response.success, response.message = False, 'acquire: an acquisition is already running'
+        if self._busy:
+            response.success = False
+            response.message = 'acquire: an acquisition is already running; try again when it ends'
+            self.get_logger().warning(response.message)
             return response
+        self._busy = True
+        try:
+            return await self._acquire(response)
+        finally:
+            self._busy = False
+
+    async def _acquire(self, response):
         names = self._joint_names()
         q_now, _ = self._measured()
         st = self.settings
@@ -341,16 +372,17 @@ class CalibratorNode(Node):
         if self._worker is None:
             try:
                 obs = acq.observations()
-            except CalibrationError as exc:
+            except ProjectiveServoError as exc:
                 self._send(acq.zero_reference)          # leave the arm at the zero reference
-                self._finish(False, f'acquisition failed (arm sent back to the zero reference): {exc}')
-                return
-            path = self.settings.observations_path
-            if path:
                 try:
-                    obs.save(path)
-                except OSError as exc:
-                    self.get_logger().error(f'observations not written to {path}: {exc}')
+                    partial = acq.measured()
+                except ProjectiveServoError:
+                    partial = None
+                kept = self._save_observations(partial)
+                self._finish(False, f'acquisition failed (arm sent back to the zero reference, previous model '
+                                    f'kept{kept}): {exc}')
+                return
+            self._save_observations(obs)
             self._status('estimating the model')
 
             def work():
@@ -387,6 +419,18 @@ class CalibratorNode(Node):
         short = f' {len(acq.warnings)} pose(s) stopped short of their targets (measured where they stopped).' \
             if acq.warnings else ''
         self._finish(True, summary(model) + short)
+
+    def _save_observations(self, obs) -> str:
+        """Write ``obs`` to ``observations_path`` (if set and there are views); says where, for messages."""
+        path = self.settings.observations_path
+        if not path or obs is None:
+            return ''
+        try:
+            obs.save(path)
+        except OSError as exc:
+            self.get_logger().error(f'observations not written to {path}: {exc}')
+            return ''
+        return f'; the {obs.n_views} view(s) measured are in {path}'
 
     def _finish(self, ok: bool, message: str):
         self._status(message, level=0 if ok else 2, state='done' if ok else 'failed')

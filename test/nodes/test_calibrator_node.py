@@ -35,9 +35,10 @@ from sim_bridge.testing.scenes import held_out_rms, puma_scene
 class ArmDouble(Node):
     """Follows trajectory points at once; publishes joint states and ideal features."""
 
-    def __init__(self, scene, sigma, rng, blind=False, stuck=None, **kw):
+    def __init__(self, scene, sigma, rng, blind=False, stuck=None, nan_every=0, **kw):
         super().__init__('arm_double', **kw)
         self.scene, self.sigma, self.rng, self.blind, self.stuck = scene, sigma, rng, blind, stuck
+        self.nan_every = nan_every      # every so many joint states, one with a NaN position
         self.q = scene.zero_reference.copy()
         self.trajectories = 0
         self.create_subscription(JointTrajectory, '/joint_trajectory_controller/joint_trajectory', self._on_traj, 10)
@@ -61,8 +62,10 @@ class ArmDouble(Node):
         js.name = list(reversed(self.scene.names))              # mapped by name, not order
         js.position = [float(x) for x in self.q[::-1]]
         js.velocity = [0.0] * len(self.q)
-        self.js_pub.publish(js)
         self._n += 1
+        if self.nan_every and self._n % self.nan_every == 0:
+            js.position[2] = float('nan')
+        self.js_pub.publish(js)
         if self._n % 2 == 0:
             left, right = self.scene.project(self.q)
             left = left + self.sigma * self.rng.standard_normal(left.shape)
@@ -214,3 +217,90 @@ def test_a_joint_that_does_not_follow_fails_the_acquisition_by_name(ros_context,
         for n in (node, arm, probe):
             executor.remove_node(n)
             n.destroy_node()
+
+
+def _harness(ros_context, node, arm):
+    probe = Node('probe', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for n in (node, arm, probe):
+        executor.add_node(n)
+    client = probe.create_client(Trigger, '/calibrator/acquire')
+    assert spin_until(executor, lambda: client.service_is_ready(), timeout=10.0)
+    assert spin_until(executor, lambda: node._measured()[0] is not None, timeout=10.0)
+    return executor, client, (node, arm, probe)
+
+
+def _teardown(executor, nodes):
+    for n in nodes:
+        executor.remove_node(n)
+        n.destroy_node()
+
+
+def test_a_second_acquire_is_refused_at_once_and_never_moves_the_arm(ros_context, tmp_path):
+    scene = puma_scene('paper')
+    node = _node(ros_context, scene, tmp_path)
+    arm = ArmDouble(scene, 0.3, np.random.default_rng(0), context=ros_context)
+    executor, client, nodes = _harness(ros_context, node, arm)
+    try:
+        first = client.call_async(Trigger.Request())
+        assert spin_until(executor, lambda: node._future is not None, timeout=10.0)   # the first is running
+        second = client.call_async(Trigger.Request())
+        assert spin_until(executor, lambda: second.done() or first.done(), timeout=90.0)
+        assert second.done() and not first.done()          # answered while the first still runs
+        assert not second.result().success and 'already running' in second.result().message
+        assert spin_until(executor, first.done, timeout=90.0) and first.result().success, first.result().message
+        assert arm.trajectories == 13
+        spin_until(executor, lambda: arm.trajectories > 13, timeout=2.0)   # nothing queued starts afterwards
+        assert arm.trajectories == 13 and node._acq is None
+    finally:
+        _teardown(executor, nodes)
+
+
+def test_nan_joint_readings_are_skipped(ros_context, tmp_path):
+    scene = puma_scene('paper')
+    node = _node(ros_context, scene, tmp_path)
+    arm = ArmDouble(scene, 0.3, np.random.default_rng(0), nan_every=3, context=ros_context)
+    executor, client, nodes = _harness(ros_context, node, arm)
+    try:
+        response = _call(executor, client, timeout=90.0)     # the node survives and calibrates
+        assert response.success, response.message
+        obs = Observations.load(tmp_path / 'OBS.json')
+        assert np.isfinite(obs.q).all() and obs.n_views == 13
+    finally:
+        _teardown(executor, nodes)
+
+
+def test_a_failed_acquisition_saves_the_views_it_measured(ros_context, tmp_path):
+    scene = puma_scene('paper')
+    node = _node(ros_context, scene, tmp_path, return_to_zero=False, pose_timeout=5.0, move_duration=20.0)
+    arm = ArmDouble(scene, 0.3, np.random.default_rng(0), stuck=2, context=ros_context)
+    executor, client, nodes = _harness(ros_context, node, arm)
+    try:
+        response = _call(executor, client, timeout=30.0)
+        assert not response.success and 'pose 4/7 not reached' in response.message
+        assert f'the 3 view(s) measured are in {tmp_path / "OBS.json"}' in response.message
+        saved = Observations.load(tmp_path / 'OBS.json')
+        assert saved.n_views == 3 and saved.marker_ids.tolist() == list(range(10, 17))
+        assert not (tmp_path / 'MODEL.yaml').exists()
+    finally:
+        _teardown(executor, nodes)
+
+
+@pytest.mark.parametrize('content, message', [
+    (None, 'is a directory'),
+    (b'\xff\xfe' + 'format: x'.encode('utf-16-le'), 'UTF-16'),
+    (bytes(range(256)), 'binary'),
+])
+def test_a_bad_model_path_is_logged_and_the_node_runs(ros_context, tmp_path, capfd, content, message):
+    path = tmp_path / 'MODEL.yaml'
+    if content is None:
+        path.mkdir()
+    else:
+        path.write_bytes(content)
+    scene = puma_scene('paper')
+    node = _node(ros_context, scene, tmp_path)
+    try:
+        assert node.model is None
+        assert message in capfd.readouterr().err
+    finally:
+        node.destroy_node()

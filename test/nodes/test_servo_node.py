@@ -255,6 +255,24 @@ def test_model_path_parameter(make_rig, model, tmp_path):
     assert rig.servo.controller.model.joint_names == model.joint_names
 
 
+@pytest.mark.parametrize('content, message', [
+    (b'\xff\xfe' + 'format: x'.encode('utf-16-le'), 'UTF-16'),
+    (bytes(range(256)), 'binary'),
+])
+def test_unreadable_model_path_is_logged_and_the_node_runs(make_rig, tmp_path, capfd, content, message):
+    path = tmp_path / 'MODEL.yaml'
+    path.write_bytes(content)
+    rig = make_rig(with_model=False, overrides=[('model_path', str(path))])
+    assert rig.servo.controller.model is None
+    assert message in capfd.readouterr().err
+
+
+def test_markers_given_as_integers_are_accepted(make_rig, model):
+    ids = [int(i) for i in model.marker_ids[:3]]
+    rig = make_rig(overrides=[('markers', ids)])   # rclpy hands an integer array as array.array
+    assert list(rig.servo.controller.config.markers) == ids
+
+
 # -- servoing ----------------------------------------------------------------------------------
 def test_converges_from_start_to_a_taught_goal(make_rig, model):
     rig = make_rig(overrides=[('tolerance_px', 1.5)])
