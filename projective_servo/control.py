@@ -9,7 +9,7 @@ of which a user can call, test and replace on its own (as ViSP's ``vpServo::comp
 3. :func:`servo_law`: ``qdot = -lambda J^+ e`` (47), damped, with the whole vector scaled to the
    velocity limits; :class:`AdaptiveGain` for lambda;
 4. the safety scales: :func:`singularity_scaling` (with :func:`moving_toward_singularity`),
-   :func:`joint_limit_scaling`;
+   :func:`joint_limit_scaling`, and the motion limit :func:`limit_acceleration`;
 5. :class:`ProgressMonitor`: convergence, divergence (:func:`diverging`) and stall.
 
 The law::
@@ -43,6 +43,7 @@ from .features import StereoFeatures
 
 __all__ = [
     'MIN_SLOW_DOWN',
+    'MotionLimiter',
     'AdaptiveGain',
     'JacobianMode',
     'LawOutput',
@@ -57,6 +58,7 @@ __all__ = [
     'error_norms',
     'image_error',
     'joint_limit_scaling',
+    'limit_acceleration',
     'moving_toward_singularity',
     'scale_to_limits',
     'servo_law',
@@ -399,6 +401,103 @@ def joint_limit_scaling(q, qdot, lower, upper, slow_margin, halt_margin, names) 
     k = int(np.flatnonzero(near)[np.argmin(factors)])
     s = slow_down(float(factors.min()))
     return Scaling(s, warning=f'joint {names[k]!r} near its limit: scaled by {s:.3f}')
+
+
+def limit_acceleration(qdot, previous, acceleration_limits, dt: float) -> np.ndarray:
+    """The command nearest ``qdot`` on the straight line from ``previous`` that no joint reaches faster
+    than its acceleration limit: ``|qdot_k - previous_k| <= a_k dt`` (moveit_servo's acceleration
+    limits: a smooth start, no velocity step at the first command, a ramp down on a stop).
+
+    Parameters
+    ----------
+    qdot, previous : ndarray, shape (n,)
+        The wanted command and the last one sent (zeros at rest).
+    acceleration_limits : ndarray, shape (n,) or None
+        rad/s^2 or m/s^2 (inf = none); None = no limits.
+    dt : float
+        Time since the last command (s), >= 0.
+
+    >>> limit_acceleration([1.0, 0.5], [0.0, 0.0], [2.0, 2.0], 0.1).tolist()
+    [0.2, 0.1]
+    >>> limit_acceleration([0.0, 0.0], [0.2, 0.1], [2.0, 2.0], 0.05).tolist()
+    [0.1, 0.05]
+    """
+    qdot = np.asarray(qdot, dtype=float)
+    if acceleration_limits is None:
+        return qdot
+    previous = np.asarray(previous, dtype=float)
+    delta = qdot - previous
+    allowed = np.asarray(acceleration_limits, dtype=float) * max(float(dt), 0.0)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        ratio = np.where(delta == 0, 0.0, np.abs(delta) / allowed)
+    worst = float(np.max(ratio, initial=0.0))
+    if worst <= 1.0:
+        return qdot
+    return previous + delta / worst
+
+
+class MotionLimiter:
+    """The last command sent and its time: acceleration-limits the next one, and ramps down to rest.
+
+    Parameters
+    ----------
+    acceleration_limits : sequence (n,) or None
+        rad/s^2 or m/s^2 per joint (inf = none); None = no limits (then every stop is immediate).
+    n_joints : int
+
+    :meth:`command` passes a running servo's command through :func:`limit_acceleration`;
+    :meth:`brake` gives the next command of a ramp from the last one down to zero (a stop where
+    stopping gently is safe); :meth:`stop_now` forgets the last command (a halt that must send
+    zero at once). The interval credited to one step is at most :attr:`MAX_INTERVAL` (a late frame
+    does not allow a larger jump); the first command after :meth:`start` without a time uses it.
+    """
+
+    #: the longest interval (s) one step may use to change the command
+    MAX_INTERVAL = 0.1
+
+    def __init__(self, acceleration_limits, n_joints: int):
+        self.limits = None if acceleration_limits is None else np.asarray(acceleration_limits, dtype=float)
+        self.last = np.zeros(n_joints)
+        self.time = -math.inf
+
+    @property
+    def moving(self) -> bool:
+        """Whether the last command was not zero."""
+        return bool(self.last.any())
+
+    def start(self, now: float | None) -> None:
+        """A new run starts at ``now`` (None: unknown); the last command stays the starting point."""
+        if now is not None and math.isfinite(now):
+            self.time = float(now)
+
+    def _interval(self, now: float | None) -> float:
+        if now is None:
+            return 0.0
+        if not math.isfinite(self.time):
+            return self.MAX_INTERVAL
+        return min(max(float(now) - self.time, 0.0), self.MAX_INTERVAL)
+
+    def _send(self, qdot: np.ndarray, now: float | None) -> np.ndarray:
+        self.last = qdot
+        if now is not None and math.isfinite(now):
+            self.time = float(now)
+        return qdot.copy()
+
+    def command(self, qdot, now: float | None) -> np.ndarray:
+        """The command to send for the wanted ``qdot`` at ``now`` (s)."""
+        return self._send(limit_acceleration(qdot, self.last, self.limits, self._interval(now)), now)
+
+    def brake(self, now: float | None) -> np.ndarray:
+        """The next command of the ramp to rest (zeros at once without limits)."""
+        if self.limits is None:
+            return self.stop_now()
+        return self._send(limit_acceleration(np.zeros_like(self.last), self.last, self.limits,
+                                             self._interval(now)), now)
+
+    def stop_now(self) -> np.ndarray:
+        """Zero at once; returns the zero command."""
+        self.last = np.zeros_like(self.last)
+        return self.last.copy()
 
 
 # -- 5. progress ----------------------------------------------------------------------------------

@@ -32,8 +32,7 @@ Examples
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from enum import Enum
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -41,6 +40,7 @@ import numpy as np
 from .control import (
     AdaptiveGain,
     JacobianMode,
+    MotionLimiter,
     ProgressMonitor,
     Scaling,
     combine_jacobians,
@@ -56,7 +56,9 @@ from .control import (
 from .errors import InputError, ProjectiveServoError
 from .features import StereoFeatures
 from .goal import average_frames, fit_configuration
+from .latency import latency_correction
 from .servo_config import ServoConfig, ServoConfigError, minimum_markers
+from .servo_status import ERROR, OK, WARN, ServoOutput, ServoState
 
 __all__ = [
     'ERROR',
@@ -75,102 +77,8 @@ __all__ = [
     'minimum_markers',
 ]
 
-#: diagnostic levels (as diagnostic_msgs/DiagnosticStatus)
-OK, WARN, ERROR = 0, 1, 2
-
-
 class ModelMismatchError(InputError):
     """The model does not fit the controller (joint names, markers); the message names the difference."""
-
-
-class ServoState(Enum):
-    """Controller states, each with a readable message (as moveit_servo's ``StatusCode``)."""
-
-    IDLE = 'idle'
-    RUNNING = 'running'
-    PAUSED = 'paused'
-    CONVERGED = 'converged'
-    HALTED_STALE_INPUT = 'halted_stale_input'
-    HALTED_INVALID_INPUT = 'halted_invalid_input'
-    HALTED_LOST_MARKERS = 'halted_lost_markers'
-    HALTED_SINGULARITY = 'halted_singularity'
-    HALTED_JOINT_LIMIT = 'halted_joint_limit'
-    HALTED_DIVERGED = 'halted_diverged'
-    HALTED_STALLED = 'halted_stalled'
-
-    @property
-    def description(self) -> str:
-        return _DESCRIPTIONS[self]
-
-    @property
-    def halted(self) -> bool:
-        return self.name.startswith('HALTED_')
-
-    @property
-    def level(self) -> int:
-        return ERROR if self.halted else OK
-
-
-_DESCRIPTIONS = {
-    ServoState.IDLE: 'Idle: not servoing (waiting for a model, a goal and start)',
-    ServoState.RUNNING: 'Servoing toward the goal',
-    ServoState.PAUSED: 'Paused: holding still; resume continues from the measured state',
-    ServoState.CONVERGED: 'Converged: the image error stayed below the tolerance',
-    ServoState.HALTED_STALE_INPUT: 'Halted: feature frames or joint states stopped arriving',
-    ServoState.HALTED_INVALID_INPUT: 'Halted: invalid input (NaN joint values or a failed computation)',
-    ServoState.HALTED_LOST_MARKERS: 'Halted: too few markers visible in both images for the joints',
-    ServoState.HALTED_SINGULARITY: 'Halted: very close to a singularity',
-    ServoState.HALTED_JOINT_LIMIT: 'Halted: a joint reached its limit margin',
-    ServoState.HALTED_DIVERGED: 'Halted: the image error kept growing (divergence)',
-    ServoState.HALTED_STALLED: ('Halted: the image error stopped decreasing above the tolerance (a local '
-                                'minimum, or a tolerance below the noise)'),
-}
-
-
-@dataclass(frozen=True)
-class ServoOutput:
-    """The result of one controller update.
-
-    Attributes
-    ----------
-    command : ndarray, shape (n,)
-        Joint velocities in the order of ``ServoConfig.joints``; finite, zero unless RUNNING.
-    state : ServoState
-    message : str
-        Readable reason (the state's description plus details).
-    iteration : int
-        Control updates since the last start.
-    error : ndarray, shape (4 k,)
-        ``s - s*`` over ``markers_used``, per marker (u_l, v_l, u_r, v_r); empty if unavailable.
-    error_rms_px, error_max_px, condition_number : float
-        NaN when unavailable (no goal, no model, too few markers).
-    markers_used : tuple of int
-    gain : float
-        lambda used (0 when no command was computed).
-    scale : float
-        Product of the safety scalings applied (velocity limits, singularity, joint limits), 1 = none.
-    warnings : tuple of str
-    """
-
-    command: np.ndarray
-    state: ServoState
-    message: str
-    iteration: int = 0
-    error: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    error_rms_px: float = float('nan')
-    error_max_px: float = float('nan')
-    condition_number: float = float('nan')
-    markers_used: tuple = ()
-    gain: float = 0.0
-    scale: float = 1.0
-    warnings: tuple = ()
-
-    @property
-    def level(self) -> int:
-        """OK, WARN (running but slowed) or ERROR (halted)."""
-        if self.state.halted:
-            return ERROR
-        return WARN if self.warnings else OK
 
 
 class ServoController:
@@ -199,6 +107,7 @@ class ServoController:
         self._desired_cache: dict = {}
         self._last_output: ServoOutput | None = None
         self._perm = np.arange(config.n_joints)
+        self._motion = MotionLimiter(config.acceleration_limits, config.n_joints)
         if model is not None:
             self.set_model(model)
 
@@ -233,6 +142,7 @@ class ServoController:
         if self.goal is not None and not self._goal_q_given:
             self.goal_configuration = None
         if was_running:
+            self._motion.stop_now()
             self._set_state(ServoState.IDLE, 'stopped: the model was replaced while servoing')
 
     def reconfigure(self, config: ServoConfig) -> None:
@@ -243,6 +153,7 @@ class ServoController:
         """
         self.check_config(config)
         self.config = config
+        self._motion.limits = None if config.acceleration_limits is None else np.array(config.acceleration_limits)
         self._desired_cache = {}
         self._reset_histories()
 
@@ -327,14 +238,18 @@ class ServoController:
             self.goal_configuration = self._to_config(q_fit)
         self.iteration = 0
         self._started_at = -math.inf if now is None else float(now)
+        self._motion.start(now)
         self._reset_histories()
         self._set_state(ServoState.RUNNING, ServoState.RUNNING.description)
         return True, 'servoing started'
 
-    def stop(self, message: str = 'stopped on request') -> ServoOutput:
-        """Stop (state IDLE, ``message``); returns a zero-command output."""
+    def stop(self, message: str = 'stopped on request', now: float | None = None, brake: bool = True) -> ServoOutput:
+        """Stop (state IDLE, ``message``). With acceleration limits and ``brake``, the output's command
+        is the first step of the ramp to rest (continue it with :meth:`brake`); else zeros."""
+        if not brake:
+            self._motion.stop_now()
         self._set_state(ServoState.IDLE, message)
-        return self._idle_output()
+        return self._moving(self._idle_output(), now)
 
     def fail(self, detail: str) -> ServoOutput:
         """An update failed outside the controller's own checks (e.g. an unexpected numerical error).
@@ -344,10 +259,12 @@ class ServoController:
         """
         if self.state == ServoState.RUNNING:
             return self._halt(ServoState.HALTED_INVALID_INPUT, detail)
+        self._motion.stop_now()
         return self._idle_output()
 
-    def pause(self, paused: bool = True) -> tuple[bool, ServoOutput]:
-        """Pause (True) or resume (False); returns (whether it applied, a zero-command output).
+    def pause(self, paused: bool = True, now: float | None = None) -> tuple[bool, ServoOutput]:
+        """Pause (True) or resume (False); returns (whether it applied, an output: zeros, or with
+        acceleration limits the first step of the ramp to rest).
 
         Resuming only applies from PAUSED and continues from the next measured frame.
         """
@@ -355,12 +272,19 @@ class ServoController:
             if self.state != ServoState.RUNNING:
                 return False, self._idle_output(f'cannot pause: state is {self.state.value}')
             self._set_state(ServoState.PAUSED, ServoState.PAUSED.description)
-            return True, self._idle_output()
+            return True, self._moving(self._idle_output(), now)
         if self.state != ServoState.PAUSED:
             return False, self._idle_output(f'cannot resume: state is {self.state.value}')
         self._reset_histories()
         self._set_state(ServoState.RUNNING, 'resumed: servoing from the measured state')
         return True, self._idle_output()
+
+    def brake(self, now: float) -> ServoOutput | None:
+        """The next step of a ramp to rest after a gentle stop, for a caller between frames (a timer);
+        None when there is none (running, or at rest). The last step commands zeros."""
+        if self.state == ServoState.RUNNING or not self._motion.moving:
+            return None
+        return self._moving(self._idle_output(), now)
 
     def status(self, message: str | None = None) -> ServoOutput:
         """A zero-command output of the current state (the latest error figures), e.g. for a status report."""
@@ -369,6 +293,29 @@ class ServoController:
     # -- internals --------------------------------------------------------------------------
     def _set_state(self, state: ServoState, message: str):
         self.state, self.message = state, message
+
+    def _describe(self) -> str:
+        """The current message; for IDLE before any stop, what the controller is waiting for."""
+        if self.state != ServoState.IDLE or self.message != ServoState.IDLE.description:
+            return self.message
+        missing = [what for what, ok in (('a model', self.model is not None), ('a goal', self.goal is not None))
+                   if not ok]
+        if not missing:
+            return f'{self.message}: model and goal set, waiting for start'
+        return f'{self.message}: waiting for {", ".join(missing)} and start'
+
+    def _moving(self, out: ServoOutput, now: float | None) -> ServoOutput:
+        """``out`` with the command the motion limits allow: a running command acceleration-limited,
+        any other the next step of the ramp to rest (zeros once at rest or without limits)."""
+        if out.state == ServoState.RUNNING:
+            command = self._motion.command(out.command, now)
+        elif self._motion.moving:
+            command = self._motion.brake(now)
+        else:
+            return out
+        out = replace(out, command=command, braking=out.state != ServoState.RUNNING and bool(command.any()))
+        self._last_output = out
+        return out
 
     @staticmethod
     def _monitor(config: ServoConfig) -> ProgressMonitor:
@@ -384,13 +331,21 @@ class ServoController:
         if last is not None:
             kw = {'error': last.error, 'error_rms_px': last.error_rms_px, 'error_max_px': last.error_max_px,
                   'condition_number': last.condition_number, 'markers_used': last.markers_used}
-        out = ServoOutput(np.zeros(self.config.n_joints), self.state, message or self.message,
+        out = ServoOutput(np.zeros(self.config.n_joints), self.state, message or self._describe(),
                           self.iteration, **kw)
         self._last_output = out
         return out
 
-    def _halt(self, state: ServoState, detail: str, **figures) -> ServoOutput:
+    def _halt(self, state: ServoState, detail: str, gentle: bool = False, **figures) -> ServoOutput:
+        """Halt (latched): zeros at once, or with ``gentle`` the ramp to rest. Without figures of this
+        update, the output keeps the latest ones."""
+        if not gentle:
+            self._motion.stop_now()
         self._set_state(state, f'{state.description}: {detail}')
+        last = self._last_output
+        if not figures and last is not None:
+            figures = {'error': last.error, 'error_rms_px': last.error_rms_px, 'error_max_px': last.error_max_px,
+                       'condition_number': last.condition_number, 'markers_used': last.markers_used}
         out = ServoOutput(np.zeros(self.config.n_joints), state, self.message, self.iteration, **figures)
         self._last_output = out
         return out
@@ -438,7 +393,7 @@ class ServoController:
         return self._halt(ServoState.HALTED_STALE_INPUT, reason)
 
     def step(self, features: StereoFeatures, q_measured, now: float, features_received: float | None = None,
-             joints_received: float | None = None) -> ServoOutput:
+             joints_received: float | None = None, q_at_image=None) -> ServoOutput:
         """One control update for one feature frame: the named steps of :mod:`projective_servo.control`.
 
         Parameters
@@ -452,12 +407,19 @@ class ServoController:
         features_received, joints_received : float, optional
             When the frame and the latest joint state were received (same clock); default ``now``;
             ``-inf`` = never received.
+        q_at_image : ndarray, shape (n,), optional
+            Joint values at the frame's exposure (e.g. :class:`~projective_servo.latency.JointHistory`
+            at its stamp): with ``latency_compensation`` the error is moved forward to ``q_measured``.
 
         Returns
         -------
         ServoOutput
-            Always; its command is finite, and zero unless the state is RUNNING.
+            Always; its command is finite, and zero unless the state is RUNNING (or braking).
         """
+        return self._moving(self._update(features, q_measured, now, features_received, joints_received,
+                                         q_at_image), now)
+
+    def _update(self, features, q_measured, now, features_received, joints_received, q_at_image) -> ServoOutput:
         running = self.state == ServoState.RUNNING
         q, problem = self._check_step_inputs(q_measured, now, features_received, joints_received, running)
         if problem is not None:
@@ -475,10 +437,14 @@ class ServoController:
             return self._report(markers_used=used)
         try:
             error = image_error(features, self.goal, used)
+            compensate = self._compensation(q_at_image)
+            if compensate is not None:
+                error = error + latency_correction(self.model, self._to_model(q), compensate, used)
             rms, peak = error_norms(error)
             J, J_current = self._jacobians(q, used)                                  # 2. the Jacobian
             gain = float(self.config.gain_law()(peak))
-            limits = None if self.config.velocity_limits is None else self._to_model(self.config.velocity_limits)
+            scaled = self.config.scaled_velocity_limits
+            limits = None if scaled is None else self._to_model(scaled)
             law = servo_law(J, error, gain, self.config.singular_threshold, self.config.max_damping,
                             limits)                                                  # 3. the law (47)
         except ProjectiveServoError as exc:
@@ -487,7 +453,7 @@ class ServoController:
             return self._idle_output()
         cond = condition_number(J_current, law.sigma if J is J_current else None)
         figures = {'error': error, 'error_rms_px': rms, 'error_max_px': peak, 'condition_number': cond,
-                   'markers_used': used}
+                   'markers_used': used, 'compensated': compensate is not None}
         if not running:
             return self._report(**figures)
         self.iteration += 1
@@ -511,6 +477,15 @@ class ServoController:
             return q, (ServoState.HALTED_INVALID_INPUT, detail)
         return q, None
 
+    def _compensation(self, q_at_image) -> np.ndarray | None:
+        """The joint values at the image in the model's order, if the latency is to be compensated."""
+        if not self.config.latency_compensation or q_at_image is None:
+            return None
+        q_image = np.asarray(q_at_image, dtype=float).reshape(-1)
+        if q_image.shape != (self.config.n_joints,) or not np.isfinite(q_image).all():
+            return None
+        return self._to_model(q_image)
+
     def _jacobians(self, q, used: tuple) -> tuple[np.ndarray, np.ndarray]:
         """(J the law uses, J at the measured joint values): eq. (46), by ``config.jacobian``."""
         J_current = self.model.image_jacobian(self._to_model(q), list(used))
@@ -526,8 +501,9 @@ class ServoController:
             self._set_state(ServoState.CONVERGED, f'{ServoState.CONVERGED.description}: {verdict.detail}, '
                             f'after {self.iteration} iterations')
             return self._report(**figures)
-        state = ServoState.HALTED_DIVERGED if verdict.kind == 'diverged' else ServoState.HALTED_STALLED
-        return self._halt(state, verdict.detail, **figures)
+        if verdict.kind == 'diverged':          # moving the wrong way: zero at once
+            return self._halt(ServoState.HALTED_DIVERGED, verdict.detail, **figures)
+        return self._halt(ServoState.HALTED_STALLED, verdict.detail, gentle=True, **figures)
 
     def _command(self, q, law, gain: float, cond: float, used: tuple, figures) -> ServoOutput:
         """The law's command through the safety scales: velocity limits (in the law), singularity, joint limits."""
@@ -543,9 +519,10 @@ class ServoController:
         if cfg.position_lower is not None:
             limits = joint_limit_scaling(q, qdot, cfg.position_lower, cfg.position_upper, cfg.limit_slow_margin,
                                          cfg.limit_halt_margin, cfg.joints)
-        for state, scaling in ((ServoState.HALTED_SINGULARITY, singularity), (ServoState.HALTED_JOINT_LIMIT, limits)):
-            if scaling.halt is not None:
-                return self._halt(state, scaling.halt, **figures)
+        if singularity.halt is not None:        # decelerating is safe there (the damped law is bounded)
+            return self._halt(ServoState.HALTED_SINGULARITY, singularity.halt, gentle=True, **figures)
+        if limits.halt is not None:             # a ramp would run past the margin: zero at once
+            return self._halt(ServoState.HALTED_JOINT_LIMIT, limits.halt, **figures)
         qdot = qdot * singularity.scale * limits.scale
         if not np.isfinite(qdot).all():
             return self._halt(ServoState.HALTED_INVALID_INPUT, 'the command was not finite', **figures)
@@ -559,6 +536,6 @@ class ServoController:
 
     def _report(self, **figures) -> ServoOutput:
         """A zero-command output of the current state with this frame's figures."""
-        out = ServoOutput(np.zeros(self.config.n_joints), self.state, self.message, self.iteration, **figures)
+        out = ServoOutput(np.zeros(self.config.n_joints), self.state, self._describe(), self.iteration, **figures)
         self._last_output = out
         return out

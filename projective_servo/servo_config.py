@@ -86,6 +86,19 @@ class ServoConfig:
         linearly (to ``MIN_SLOW_DOWN`` at the halt threshold), and at which it is halted (motion
         toward lower cond is not slowed: the damped law leaves a singularity safely). cond is in
         the units of J (px/rad, px/m).
+    velocity_scale : float
+        The fraction of ``velocity_limits`` the servo may use, 0 < scale <= 1 (MoveIt Servo's
+        velocity scaling, kept apart from the robot's hardware limits).
+    acceleration_limits : tuple (n,) or None
+        |d qdot_k / dt| limits, rad/s^2 or m/s^2 (inf = none): the command changes by at most
+        ``a_k dt`` from the last one (:func:`~projective_servo.control.limit_acceleration`), so it
+        starts from rest without a velocity step, and a stop, pause, convergence, stall or
+        singularity halt ramps the last command down to zero. A halt on stale or invalid input,
+        lost markers, divergence or a joint limit still commands zero at once. None = no limits.
+    latency_compensation : bool
+        Move the measured features forward to the command's time with the model,
+        ``s + m(q_now) - m(q_image)`` (:mod:`projective_servo.latency`), when the joint values at
+        the image's stamp are given to :meth:`~projective_servo.servo.ServoController.step`.
     input_timeout : float
         Largest age (s, on the receiver's clock) of the latest feature frame and joint state.
     min_markers : int or None
@@ -143,6 +156,16 @@ class ServoConfig:
                                                 range=(1.0, 1e12))
     singularity_halt_threshold: float = setting(3000.0, 'cond(J) at which motion toward higher cond halts the '
                                                 'servo', range=(1.0, 1e12))
+    velocity_scale: float = setting(0.25, 'the fraction of velocity_limits the servo uses (MoveIt Servo\'s velocity '
+                                    'scaling, apart from the hardware limits); 0.25 keeps the default task free of '
+                                    'overshoot', range=(1e-6, 1.0))
+    acceleration_limits: tuple | None = setting(None, 'per-joint |d qdot/dt| limits, rad/s^2 or m/s^2 (one value or '
+                                                'one per joint; .inf = none for that joint, [] = none): a smooth '
+                                                'start, and a ramp down on stop, pause, convergence, stall or a '
+                                                'singularity halt', kind='float[]', range=(1e-9, math.inf),
+                                                optional=True)
+    latency_compensation: bool = setting(True, 'servo on the features predicted at the command time, s + m(q_now) '
+                                         '- m(q at the image stamp), from the model and the joint-state history')
     input_timeout: float = setting(0.1, 'halt when the latest feature frame or joint state is older than this (s, '
                                    'receive time on this node)', range=(1e-4, 3600.0))
     min_markers: int | None = setting(None, 'fewest markers seen in both images to keep servoing; 0 = automatic '
@@ -206,6 +229,14 @@ class ServoConfig:
                                        f'(a rigid body needs that many points), got {v!r}')
             put('min_markers', int(v))
         put('velocity_limits', _per_joint('velocity_limits', self.velocity_limits, n, allow_inf=True))
+        put('acceleration_limits', _per_joint('acceleration_limits', self.acceleration_limits, n, allow_inf=True))
+        v = self.velocity_scale
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 1:
+            raise ServoConfigError(f'velocity_scale: must be a number in (0, 1], got {v!r}')
+        put('velocity_scale', float(v))
+        if not isinstance(self.latency_compensation, (bool, np.bool_)):
+            raise ServoConfigError(f'latency_compensation: must be true or false, got {self.latency_compensation!r}')
+        put('latency_compensation', bool(self.latency_compensation))
         put('limit_slow_margin', _per_joint('limit_slow_margin', self.limit_slow_margin, n))
         put('limit_halt_margin', _per_joint('limit_halt_margin', self.limit_halt_margin, n, positive=False))
         if any(h < 0 or h >= s for h, s in zip(self.limit_halt_margin, self.limit_slow_margin)):
@@ -229,6 +260,13 @@ class ServoConfig:
     @property
     def required_markers(self) -> int:
         return self.min_markers if self.min_markers is not None else minimum_markers(self.n_joints)
+
+    @property
+    def scaled_velocity_limits(self) -> tuple | None:
+        """The limits the servo uses: ``velocity_scale`` x ``velocity_limits`` (None = none)."""
+        if self.velocity_limits is None:
+            return None
+        return tuple(self.velocity_scale * v for v in self.velocity_limits)
 
     def gain_law(self):
         """A callable ``x (px, infinity norm of e) -> lambda (1/s)``."""

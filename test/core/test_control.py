@@ -237,3 +237,33 @@ def test_the_docstring_examples():
     from projective_servo import control
     result = doctest.testmod(control, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 10 and result.failed == 0
+
+
+def test_limit_acceleration_keeps_the_direction_of_the_change():
+    from projective_servo.control import limit_acceleration
+    out = limit_acceleration([1.0, -0.5], [0.0, 0.0], [2.0, 2.0], 0.1)
+    np.testing.assert_allclose(out, [0.2, -0.1])                     # the larger change is at its limit
+    np.testing.assert_allclose(limit_acceleration([0.1, 0.1], [0.0, 0.0], [2.0, 2.0], 0.1), [0.1, 0.1])
+    np.testing.assert_allclose(limit_acceleration([1.0, 1.0], [0.5, 0.0], [np.inf, 1.0], 0.1), [0.55, 0.1])
+    np.testing.assert_array_equal(limit_acceleration([1.0], [0.0], None, 0.1), [1.0])
+    np.testing.assert_array_equal(limit_acceleration([1.0], [0.3], [2.0], 0.0), [0.3])   # no time: hold
+
+
+def test_motion_limiter_starts_smoothly_and_ramps_down():
+    from projective_servo.control import MotionLimiter
+    m = MotionLimiter([2.0, 2.0], 2)
+    m.start(0.0)
+    firsts = [m.command([1.0, 0.5], t) for t in (0.05, 0.10, 0.15)]
+    np.testing.assert_allclose(firsts, [[0.1, 0.05], [0.2, 0.1], [0.3, 0.15]])   # no velocity step
+    assert m.moving
+    ramp = [m.brake(t) for t in (0.20, 0.25, 0.30, 0.35)]
+    np.testing.assert_allclose(ramp, [[0.2, 0.1], [0.1, 0.05], [0.0, 0.0], [0.0, 0.0]], atol=1e-12)
+    assert not m.moving
+    # a long gap between commands credits at most MAX_INTERVAL
+    m.command([1.0, 0.0], 10.0)
+    np.testing.assert_allclose(m.last, [2.0 * MotionLimiter.MAX_INTERVAL, 0.0])
+    np.testing.assert_array_equal(m.stop_now(), [0.0, 0.0])
+    assert not m.moving
+    free = MotionLimiter(None, 2)
+    np.testing.assert_array_equal(free.command([1.0, 0.5], 0.0), [1.0, 0.5])
+    np.testing.assert_array_equal(free.brake(0.01), [0.0, 0.0])       # without limits: zero at once

@@ -38,6 +38,8 @@ def servo_task(world, model, task, rng, markers=None, frames=200, **settings):
     world.set_joint_positions(q_goal)
     goal = average_frames([world.ideal_features(SIGMA, rng) for _ in range(GOAL_FRAMES)])
     world.set_joint_positions(q_start)
+    # the arm's full speed (velocity_scale 1): the accuracy of the law itself, few frames
+    settings = {'velocity_scale': 1.0, **settings}
     cfg = ServoConfig(joints=tuple(world.joint_names), markers=markers, velocity_limits=world.velocity_limits,
                       position_lower=world.lower_limits, position_upper=world.upper_limits, **settings)
     ctl = ServoController(cfg, model)

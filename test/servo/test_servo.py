@@ -233,12 +233,17 @@ def test_velocity_limits_scale_the_whole_vector(model):
     free = controller(model, rng)
     free.start()
     raw = free.step(frame(model, Q_START, rng), Q_START, 0.0).command
-    ctl = controller(model, rng, velocity_limits=0.05)
+    ctl = controller(model, rng, velocity_limits=0.2)
     ctl.start()
     out = ctl.step(frame(model, Q_START, rng), Q_START, 0.0)
+    # the servo uses velocity_scale (default 0.25) of the hardware limits
+    assert ctl.config.velocity_scale == 0.25
     assert np.abs(out.command).max() == pytest.approx(0.05)
     np.testing.assert_allclose(out.command / np.abs(out.command).max(), raw / np.abs(raw).max(), rtol=1e-9)
     assert out.scale < 1 and out.level == WARN and 'velocity limits' in out.message
+    full = controller(model, rng, velocity_limits=0.2, velocity_scale=1.0)
+    full.start()
+    assert np.abs(full.step(frame(model, Q_START, rng), Q_START, 0.0).command).max() == pytest.approx(0.2)
 
 
 # -- safety ----------------------------------------------------------------------------------
@@ -295,7 +300,8 @@ def test_absurd_pixel_values_give_a_finite_command(model, value, limits):
     assert np.isfinite(out.command).all()
     assert math.isfinite(out.error_rms_px) and out.error_rms_px == pytest.approx(abs(value) / math.sqrt(28), rel=1e-6)
     if limits is not None:
-        assert out.state == ServoState.RUNNING and np.abs(out.command).max() == pytest.approx(1.0)
+        assert out.state == ServoState.RUNNING
+        assert np.abs(out.command).max() == pytest.approx(ctl.config.velocity_scale * limits)
 
 
 def test_fail_halts_a_running_controller_only(model):
@@ -452,3 +458,126 @@ def test_average_frames_divides_the_noise(model):
     assert not rare.visible[2] and rare.visible[[0, 1, 3]].all()
     with pytest.raises(InputError):
         average_frames([])
+
+
+# -- motion limits, latency compensation, reports ----------------------------------------------
+def test_acceleration_limits_start_without_a_velocity_step(model):
+    rng = np.random.default_rng(40)
+    free = controller(model, rng, velocity_limits=1.0)
+    free.start(Q_START, 0.0)
+    wanted = free.step(frame(model, Q_START, rng), Q_START, DT).command
+    assert np.abs(wanted).max() == pytest.approx(0.25)                # 0.25 x the hardware limit
+    ctl = controller(model, rng, velocity_limits=1.0, acceleration_limits=2.0, tolerance_px=0.05)
+    ctl.start(Q_START, 0.0)
+    outs, q = run(ctl, model, rng, Q_START, t0=DT)
+    first = outs[0].command
+    assert np.abs(first).max() == pytest.approx(2.0 * DT)             # a * dt, not the law's full step
+    np.testing.assert_allclose(first / np.abs(first).max(), wanted / np.abs(wanted).max(), rtol=1e-9)
+    steps = np.abs(np.diff([np.zeros(6)] + [o.command for o in outs], axis=0)).max(axis=1)
+    assert steps.max() <= 2.0 * DT * (1 + 1e-9)                        # never a larger change
+    assert outs[-1].state == ServoState.CONVERGED
+    np.testing.assert_allclose(q, Q_GOAL, atol=2e-3)
+
+
+@pytest.mark.parametrize('how', ['stop', 'pause'])
+def test_a_requested_stop_ramps_down_at_the_acceleration_limit(model, how):
+    rng = np.random.default_rng(41)
+    ctl = controller(model, rng, velocity_limits=1.0, acceleration_limits=1.0)
+    ctl.start(Q_START, 0.0)
+    outs, q = run(ctl, model, rng, Q_START, frames=12, t0=DT)
+    last = outs[-1].command
+    assert np.abs(last).max() > 0.2
+    t = 12 * DT
+    out = ctl.stop(now=t) if how == 'stop' else ctl.pause(True, now=t)[1]
+    assert out.state != ServoState.RUNNING and out.braking
+    ramp = [out.command]
+    while True:
+        t += 0.02
+        nxt = ctl.brake(t)                                             # the node's timer between frames
+        if nxt is None:
+            break
+        ramp.append(nxt.command)
+        if not nxt.command.any():
+            assert not nxt.braking
+    assert not ramp[-1].any() and len(ramp) > 10 and ctl.brake(t + 1.0) is None
+    changes = np.abs(np.diff(ramp, axis=0)).max(axis=1)
+    assert changes.max() <= 1.0 * 0.02 * (1 + 1e-9)                  # a * dt per timer tick
+    # every step keeps the direction of the last command and shrinks it
+    norms = [np.abs(c).max() for c in ramp]
+    assert all(b <= a for a, b in itertools.pairwise(norms))
+
+
+@pytest.mark.parametrize('halt', ['stale', 'joint limit', 'invalid'])
+def test_a_halt_on_a_fault_commands_zero_at_once_even_with_acceleration_limits(model, halt):
+    rng = np.random.default_rng(42)
+    settings = {'velocity_limits': 1.0, 'acceleration_limits': 1.0, 'input_timeout': 0.1}
+    if halt == 'joint limit':
+        upper = np.full(6, np.inf)
+        upper[3] = Q_START[3] + np.radians(3.0)
+        settings.update(position_lower=-np.inf, position_upper=upper, limit_slow_margin=0.04, limit_halt_margin=0.03)
+    ctl = controller(model, rng, **settings)
+    ctl.start(Q_START, 0.0)
+    outs, q = run(ctl, model, rng, Q_START, frames=10 if halt != 'joint limit' else 300, t0=DT)
+    if halt == 'stale':
+        out = ctl.step(frame(model, q, rng), q, 10.0, features_received=9.0)
+    elif halt == 'invalid':
+        out = ctl.step(frame(model, q, rng), np.full(6, np.nan), 0.6)
+    else:
+        out = outs[-1]
+    assert out.state.halted and not out.command.any() and not out.braking
+    assert ctl.brake(11.0) is None
+
+
+def test_velocity_scale_is_refused_outside_zero_to_one():
+    for bad in (0.0, 1.5, float('nan'), True):
+        with pytest.raises(ServoConfigError, match='velocity_scale'):
+            ServoConfig(joints=JOINTS, velocity_scale=bad)
+    with pytest.raises(ServoConfigError, match='acceleration_limits'):
+        ServoConfig(joints=JOINTS, acceleration_limits=[1.0, -1.0, 1.0, 1.0, 1.0, 1.0])
+
+
+def test_latency_compensation_servoes_on_the_features_predicted_now(model):
+    """A frame taken at q_image, with the joints now at q: the compensated error is that of q."""
+    rng = np.random.default_rng(43)
+    q_image = Q_START
+    q_now = Q_START + np.radians([1.0, -0.5, 0.7, 1.5, -1.0, 2.0])
+    late = controller(model, rng)
+    late.start()
+    out = late.step(frame(model, q_image, rng), q_now, 0.0, q_at_image=q_image)
+    fresh = controller(model, rng)
+    fresh.start()
+    expected = fresh.step(frame(model, q_now, rng), q_now, 0.0)
+    assert out.compensated and not expected.compensated
+    np.testing.assert_allclose(out.error, expected.error, atol=1e-9)
+    np.testing.assert_allclose(out.command, expected.command, rtol=1e-7, atol=1e-12)
+    # turned off, or with unknown joint values at the image: the measured error
+    for ctl, q_at in ((controller(model, rng, latency_compensation=False), q_image),
+                      (controller(model, rng), np.full(6, np.nan))):
+        ctl.start()
+        plain = ctl.step(frame(model, q_image, rng), q_now, 0.0, q_at_image=q_at)
+        assert not plain.compensated
+        np.testing.assert_allclose(plain.error, frame(model, q_image, rng).stack() - ctl.goal.stack())
+
+
+def test_idle_status_says_what_it_waits_for(model):
+    rng = np.random.default_rng(44)
+    ctl = ServoController(ServoConfig(joints=JOINTS))
+    assert 'waiting for a model, a goal and start' in ctl.status().message
+    ctl.set_model(model)
+    assert 'waiting for a goal and start' in ctl.status().message
+    ctl.set_goal(frame(model, Q_GOAL, rng))
+    msg = ctl.status().message
+    assert 'model and goal set, waiting for start' in msg and 'a model' not in msg
+    assert 'model and goal set' in ctl.step(frame(model, Q_START, rng), Q_START, 0.0).message
+    assert ctl.stop('stopped on request').message == 'stopped on request'
+
+
+def test_a_halt_keeps_the_latest_error_figures(model):
+    rng = np.random.default_rng(45)
+    ctl = controller(model, rng, input_timeout=0.1)
+    ctl.start()
+    running = ctl.step(frame(model, Q_START, rng), Q_START, 1.0)
+    out = ctl.check_inputs(2.0, 1.0, 1.0)
+    assert out.state == ServoState.HALTED_STALE_INPUT
+    assert out.error_rms_px == running.error_rms_px and math.isfinite(out.error_rms_px)
+    assert out.markers_used == running.markers_used
