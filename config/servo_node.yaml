@@ -28,7 +28,13 @@ servo:
     limit_halt_margin: [0.02]      # ... and halt at this one
     singularity_slow_threshold: 300.0    # cond(J) (px/rad): slow down toward higher cond above this ...
     singularity_halt_threshold: 3000.0   # ... and halt at this one
-    input_timeout: 0.1             # s since the latest frame / joint state was received
+    # override: the fraction of velocity_limits the servo uses, 0.25 instead of 1: no overshoot on the default task
+    velocity_scale: 0.25
+    # override: the PUMA-like arm's joint accelerations (rad/s^2) instead of none ([]): a smooth start and stop
+    acceleration_limits: [5.0]
+    latency_compensation: true     # servo on s + m(q_now) - m(q at the image stamp) (doc/latency_compensation.md)
+    # override: s on this node's clock (simulated time with use_sim_time); holds on a loaded 2-core machine
+    input_timeout: 0.5
     min_markers: 0                 # 0 = automatic (3 markers for 6 joints)
     # convergence and divergence
     tolerance_px: 2.0              # max |s - s*| below this (px) ...

@@ -38,7 +38,9 @@ class JointHistory:
         How far back the history reaches (s); older samples are dropped as new ones arrive.
 
     Times are those of the joint states' stamps (the clock the image stamps are on). Samples are
-    kept in time order; one older than the newest is dropped (joint states out of order).
+    kept in time order; one older than the newest is dropped (joint states out of order), unless it
+    is older by more than the horizon: the clock jumped back (a restarted simulator, another clock),
+    and the history restarts from it.
 
     >>> h = JointHistory(1.0)
     >>> h.add(0.0, [0.0, 1.0]); h.add(0.1, [1.0, 1.0])
@@ -71,11 +73,13 @@ class JointHistory:
         """Record joint values ``q`` (n,) at time ``t``; returns whether they were kept.
 
         Non-finite times or values, a different length than the samples held, and samples older
-        than the newest are refused (False): the history is never mixed up.
+        than the newest (within the horizon) are refused (False): the history is never mixed up.
         """
         q = np.array(q, dtype=float).reshape(-1)
         if not math.isfinite(t) or not np.isfinite(q).all():
             return False
+        if self._times and t < self._times[-1] - self.horizon:
+            self.clear()                            # the clock jumped back: a new time line
         if self._times:
             if t < self._times[-1] or len(q) != len(self._values[-1]):
                 return False

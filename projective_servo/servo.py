@@ -279,6 +279,12 @@ class ServoController:
         self._set_state(ServoState.RUNNING, 'resumed: servoing from the measured state')
         return True, self._idle_output()
 
+    def halt_stale(self, detail: str) -> ServoOutput | None:
+        """Halt a running controller on stale input found by the caller (zeros at once); else None."""
+        if self.state != ServoState.RUNNING:
+            return None
+        return self._halt(ServoState.HALTED_STALE_INPUT, detail)
+
     def brake(self, now: float) -> ServoOutput | None:
         """The next step of a ramp to rest after a gentle stop, for a caller between frames (a timer);
         None when there is none (running, or at rest). The last step commands zeros."""

@@ -7,13 +7,9 @@ REPO = Path(__file__).resolve().parent.parent
 
 CORE = ['projective_servo/' + name for name in (
     'chain.py', 'control.py', 'displacement.py', 'epipolar.py', 'errors.py', 'features.py', 'files.py',
-<<<<<<< HEAD
-    'goal.py', 'joints.py', 'model.py', 'observations.py', 'projection.py', 'servo.py', 'servo_config.py',
-    'tracking.py', 'launching.py', 'resources.py', 'testing.py', 'calibration', 'bag')]
-=======
-    'goal.py', 'joints.py', 'latency.py', 'model.py', 'observations.py', 'servo.py', 'servo_config.py',
-    'servo_status.py', 'tracking.py', 'launching.py', 'resources.py', 'testing.py', 'calibration', 'bag')]
->>>>>>> 523b5c9 (servo: latency compensation with the learned model, acceleration limits and a velocity scale (issue 11))
+    'goal.py', 'joints.py', 'latency.py', 'model.py', 'observations.py', 'projection.py', 'servo.py',
+    'servo_config.py', 'servo_status.py', 'tracking.py', 'launching.py', 'resources.py', 'testing.py',
+    'calibration', 'bag')]
 
 
 def test_ruff_is_clean():

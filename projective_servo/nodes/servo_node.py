@@ -12,8 +12,8 @@ Publishes
     ``/joint_velocity_controller/commands`` (std_msgs/Float64MultiArray, in the order of the
     ``joints`` parameter); ``~/status`` (diagnostic_msgs/DiagnosticStatus with key-values state,
     iteration, error_rms_px, error_max_px, condition_number, markers_used, gain, scale,
-    latency_ms, stamp_latency_ms) after every update; ``~/error`` (std_msgs/Float64MultiArray, the error stack
-    ``s - s*`` per marker (u_l, v_l, u_r, v_r)).
+    latency_ms, stamp_latency_ms, latency_compensated) after every update; ``~/error``
+    (std_msgs/Float64MultiArray, the error stack ``s - s*`` per marker (u_l, v_l, u_r, v_r)).
 Services
     ``~/capture_goal`` (std_srvs/Trigger): averages the next ``goal_frames`` frames (and the joint
     values at them) into the goal — teaching by showing; ``~/start``, ``~/stop`` (Trigger);
@@ -22,10 +22,23 @@ Services
 A ros2_control forward controller holds the last command forever, so the node publishes explicit
 zeros whenever it stops, pauses, converges, halts or loses its inputs; a watchdog timer halts it
 (and publishes zeros once) when frames or joint states stop arriving. Input ages are measured on
-this node's monotonic clock at reception, never from header stamps (which may be simulated time,
-or come from another machine's clock). While not servoing it publishes no command (so it does not
-cancel another controller's motion) unless ``publish_when_idle`` asks for zeros on every frame
-(for a synchronous simulator that waits for an answer on the command topic).
+this node's clock at reception (simulated time with ``use_sim_time``, so that a simulator slowed
+down by a loaded machine does not look like a stopped camera), never from header stamps (which may
+come from another machine's clock); on simulated time a clock that stops advancing for
+``CLOCK_STALL`` s of wall time halts the servo too. With ``acceleration_limits``, a stop, pause,
+convergence, stall or singularity halt ramps the command down to zero (the watchdog timer sends
+the ramp's steps between frames); a halt on stale or invalid input, lost markers, divergence or a
+joint limit, and the node's shutdown, send zero at once. A report between updates (a model or
+goal received or refused, a start) publishes no command while the servo moves. While not servoing
+it publishes no command (so it does not cancel another controller's motion) unless
+``publish_when_idle`` asks for zeros on every frame (for a synchronous simulator that waits for an
+answer on the command topic).
+
+Latency compensation (``latency_compensation``): the node keeps the last ``JOINT_HISTORY`` s of
+joint states, indexed by their header stamps, and gives the controller the joint values at each
+feature frame's stamp (interpolated), which moves the measured features to the time of the command
+with the model (:mod:`projective_servo.latency`); a frame whose stamp the history does not reach
+is used as measured.
 
 Shutdown (SIGINT, SIGTERM; :func:`~projective_servo.nodes.running.run_node`, whose handlers keep the
 context valid until the node is done, unlike rclpy's): the node stops servoing and publishes one zero
@@ -65,6 +78,7 @@ from std_srvs.srv import SetBool, Trigger
 from .. import topics
 from ..errors import ProjectiveServoError
 from ..goal import GoalCapture
+from ..latency import JointHistory
 from ..model import ProjectiveModel
 from ..servo import ServoConfig, ServoController, ServoState
 from ..settings import setting
@@ -87,6 +101,12 @@ SUBSCRIBED_TOPICS = (MODEL_TOPIC, FEATURES_TOPIC, JOINT_STATES_TOPIC, topics.SER
 STAMP_AGREEMENT = 1.0
 #: how long the exit waits for the subscribers to acknowledge the final zero command (s)
 EXIT_ACK_TIMEOUT = 1.0
+#: how far back the joint-state history reaches (s): more than any camera pipeline's latency
+JOINT_HISTORY = 2.0
+#: on simulated time, a running servo halts when the clock has not advanced for this many wall-clock
+#: seconds, or input_timeout if longer (the simulator, the source of /clock, stopped: the ages of the
+#: inputs, measured on that clock, would never grow)
+CLOCK_STALL = 1.0
 
 INF = float('inf')
 
@@ -114,6 +134,12 @@ CONFIG_OVERRIDES = {
     'velocity_limits': "the simulated PUMA 560's joint speeds (config/scene_puma.yaml)",
     'position_limits_lower': "the simulated arm's joint limits",
     'position_limits_upper': "the simulated arm's joint limits",
+    'acceleration_limits': "the simulated arm's: 5 rad/s^2, a smooth start and stop at no cost in overshoot "
+                           '(measured with the default velocity_scale, doc/latency_compensation.md)',
+    'velocity_scale': 'what keeps the default task free of overshoot on the live graph, measured '
+                      '(doc/latency_compensation.md); 1 in the Python API, the law as the paper runs it',
+    'input_timeout': 'what a loaded 2-core machine does not trip while a stopped camera still halts within it '
+                     '(doc/latency_compensation.md)',
 }
 
 
@@ -134,7 +160,9 @@ class ServoNode(Node):
         self._joint_positions: dict = {}
         self._joint_received: dict = {}
         self._features_received = -INF
-        self._was_running = False
+        self._history = JointHistory(JOINT_HISTORY)
+        self._clock_seen = (-INF, time.monotonic())     # (node clock, monotonic time it was last seen to change)
+        self._was_active = False
         self._last_command_nonzero = False
         self._capture: tuple[GoalCapture, Future] | None = None
         self.last_latency = math.nan            # s, frame received -> command published (monotonic)
@@ -192,22 +220,30 @@ class ServoNode(Node):
         except ProjectiveServoError as exc:
             text = f'{MODEL_TOPIC} refused, keeping the previous model: {exc}'
             self.get_logger().error(text)
-            self._emit(self.controller.status(text), level=2)
+            self._emit(self.controller.status(text), level=2, status_only=True)
             return
         self.get_logger().info(f'projective model received: joints {model.joint_names}, markers '
                                f'{model.marker_ids[model.known].tolist()}')
-        self._emit(self.controller.status('model received'))     # zeros if it stopped a running servo
+        self._emit(self.controller.status('model received'), status_only=True)    # zeros if it stopped the servo
+
+    def _now(self) -> float:
+        """This node's clock (s): simulated time with use_sim_time, else the system clock."""
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_joint_states(self, msg: JointState):
         if len(msg.position) != len(msg.name):
             self.get_logger().error(f'{JOINT_STATES_TOPIC} ignored: {len(msg.name)} names but {len(msg.position)} '
                                     'positions', throttle_duration_sec=5.0)
             return
-        now = time.monotonic()
+        now = self._now()
         self.joint_states_received += 1
         for name, value in zip(msg.name, msg.position):
             self._joint_positions[name] = float(value)
             self._joint_received[name] = now
+        q, _ = self._measured()
+        if q is not None:       # the history, on the stamps' clock (the images' stamps are on it too)
+            stamp = stamp_to_sec(msg.header.stamp)
+            self._history.add(stamp if stamp > 0 else now, q)
 
     def _measured(self):
         """(q in the order of ``joints`` or None, receive time of its oldest entry or -inf)."""
@@ -219,7 +255,8 @@ class ServoNode(Node):
         return q, min(self._joint_received[j] for j in joints)
 
     def _on_features(self, msg: PointCloud2):
-        received = time.monotonic()
+        received_wall = time.monotonic()
+        received = self._now()
         try:
             features = features_from_msg(msg)
         except ProjectiveServoError as exc:
@@ -229,13 +266,15 @@ class ServoNode(Node):
         q, joints_received = self._measured()
         if self._capture is not None:
             self._capture_frame(features, q)
+        stamp = stamp_to_sec(msg.header.stamp)
+        q_image = self._history.at(stamp) if stamp > 0 else None     # None: no compensation for this frame
         try:
-            out = self.controller.step(features, q, received, received, joints_received)
+            out = self.controller.step(features, q, received, received, joints_received, q_at_image=q_image)
         except Exception as exc:  # noqa: BLE001 - a failed update must halt with zeros, never kill the node
             self.get_logger().error(f'control update failed: {type(exc).__name__}: {exc}', throttle_duration_sec=5.0)
             out = self.controller.fail(f'the control update failed ({type(exc).__name__}: {exc})')
         self.updates += 1
-        self._emit(out, received=received, stamp=stamp_to_sec(msg.header.stamp))
+        self._emit(out, received=received_wall, stamp=stamp)
 
     def _on_goal_features(self, msg: PointCloud2):
         try:
@@ -243,22 +282,25 @@ class ServoNode(Node):
             self.controller.set_goal(goal)
         except ProjectiveServoError as exc:
             self.get_logger().error(f'goal refused: {exc}')
-            self._emit(self.controller.status(f'goal refused: {exc}'), level=2)
+            self._emit(self.controller.status(f'goal refused: {exc}'), level=2, status_only=True)
             return
         self.get_logger().info(f'goal received on ~/goal_features ({int(goal.visible.sum())} markers)')
-        self._emit(self.controller.status('goal received'))
+        self._emit(self.controller.status('goal received'), status_only=True)
 
     # -- outputs ----------------------------------------------------------------------------
     def _emit(self, out, received: float | None = None, stamp: float | None = None, force: bool = False,
-              level: int | None = None):
-        """Publish the command (while running, once on leaving RUNNING, when forced) and the status.
+              level: int | None = None, status_only: bool = False):
+        """Publish the command (while running or braking, once on leaving that, when forced) and the status.
 
         ``received`` (monotonic s) and ``stamp`` (header stamp, s) belong to the frame of this update.
+        A ``status_only`` output (a report between updates) publishes no command while the servo
+        moves: a zero in the middle of the motion would jerk the arm.
         """
-        running = out.state == ServoState.RUNNING
+        active = out.state == ServoState.RUNNING or out.braking
         published = False
-        if running or self._was_running or force or self.settings.publish_when_idle:
-            command = out.command if running else np.zeros(len(out.command))
+        if ((active and not status_only) or (self._was_active and not active) or force
+                or self.settings.publish_when_idle):
+            command = out.command if active else np.zeros(len(out.command))
             self._publish_command(command)
             published = True
         if received is not None:        # a frame's update: its latencies (nan if it published nothing)
@@ -268,14 +310,15 @@ class ServoNode(Node):
                 age = self.get_clock().now().nanoseconds * 1e-9 - stamp
                 if abs(age) < STAMP_AGREEMENT:
                     self.last_stamp_latency = age
-        self._was_running = running
+        self._was_active = active
         status = status_msg(self.get_fully_qualified_name(), out.level if level is None else level, out.message, (
             ('state', out.state.value), ('iteration', str(out.iteration)),
             ('error_rms_px', _fmt(out.error_rms_px)), ('error_max_px', _fmt(out.error_max_px)),
             ('condition_number', _fmt(out.condition_number)),
             ('markers_used', ','.join(str(m) for m in out.markers_used)), ('gain', _fmt(out.gain)),
             ('scale', _fmt(out.scale)), ('latency_ms', _fmt(self.last_latency * 1e3)),
-            ('stamp_latency_ms', _fmt(self.last_stamp_latency * 1e3))))
+            ('stamp_latency_ms', _fmt(self.last_stamp_latency * 1e3)),
+            ('latency_compensated', 'true' if out.compensated else 'false')))
         self.status_pub.publish(status)
         self.published_statuses += 1
         if len(out.error):
@@ -295,8 +338,8 @@ class ServoNode(Node):
         Waits up to ``ack_timeout`` s for the reliable subscribers to acknowledge the zero. Returns
         whether a zero was published.
         """
-        if self.controller.state == ServoState.RUNNING:
-            self._emit(self.controller.stop('stopped: the node is shutting down'), force=True)   # zeros + status
+        if self.controller.state == ServoState.RUNNING:     # zeros at once + status
+            self._emit(self.controller.stop('stopped: the node is shutting down', brake=False), force=True)
         elif self._last_command_nonzero:
             self._publish_command(np.zeros(self.controller.config.n_joints))
         else:
@@ -312,19 +355,38 @@ class ServoNode(Node):
         self.stop_for_exit()
 
     def _on_watchdog(self):
-        now = time.monotonic()
+        now = self._now()
         _, joints_received = self._measured()
         out = self.controller.check_inputs(now, self._features_received, joints_received)
+        if out is None:
+            out = self._check_clock(now)
         if out is not None:
             self.get_logger().error(out.message)
             self._emit(out, force=True)
+        braking = self.controller.brake(now)        # the ramp to rest after a gentle stop, between frames
+        if braking is not None:
+            self._emit(braking)
         if self._capture is not None:
             capture, future = self._capture
-            reason = capture.expired(now)
+            reason = capture.expired(time.monotonic())
             if reason is not None and not future.done():
                 self._capture = None
                 future.set_result((False, f'capture_goal: {reason} (capture_timeout '
                                           f'{self.settings.capture_timeout} s)'))
+
+    def _check_clock(self, now: float):
+        """On simulated time: a halt output if the clock stopped advancing while servoing, else None."""
+        wall = time.monotonic()
+        if now != self._clock_seen[0]:
+            self._clock_seen = (now, wall)
+            return None
+        stalled = wall - self._clock_seen[1]
+        limit = max(CLOCK_STALL, self.controller.config.input_timeout)
+        if self.controller.state != ServoState.RUNNING or not self.get_clock().ros_time_is_active \
+                or stalled <= limit:
+            return None
+        return self.controller.halt_stale(f'the clock (/clock, simulated time) has not advanced for {stalled:.2f} s '
+                                          f'of wall time')
 
     # -- services ---------------------------------------------------------------------------
     def _capture_frame(self, features, q):
@@ -346,7 +408,7 @@ class ServoNode(Node):
         success, message = await future
         response.success, response.message = bool(success), message
         self._log(success, message)
-        self._emit(self.controller.status(message))
+        self._emit(self.controller.status(message), status_only=True)
         return response
 
     def _log(self, ok: bool, message: str):
@@ -358,21 +420,21 @@ class ServoNode(Node):
 
     def _on_start(self, request, response):
         q, _ = self._measured()
-        ok, message = self.controller.start(q, time.monotonic())
+        ok, message = self.controller.start(q, self._now())
         response.success, response.message = ok, message
         self._log(ok, message)
-        self._emit(self.controller.status(message))
+        self._emit(self.controller.status(message), status_only=True)
         return response
 
     def _on_stop(self, request, response):
-        out = self.controller.stop()
+        out = self.controller.stop(now=self._now())       # with acceleration limits: the ramp to rest
         response.success, response.message = True, out.message
         self.get_logger().info(out.message)
         self._emit(out, force=True)
         return response
 
     def _on_pause(self, request, response):
-        applied, out = self.controller.pause(bool(request.data))
+        applied, out = self.controller.pause(bool(request.data), now=self._now())
         response.success, response.message = applied, out.message
         self._emit(out, force=True)
         return response

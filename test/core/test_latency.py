@@ -22,11 +22,12 @@ def test_history_keeps_its_horizon_and_refuses_what_would_mix_it_up():
     for t in np.arange(0.0, 1.0, 0.01):
         h.add(t, [t])
     assert len(h) in (10, 11, 12) and h.at(0.85) is None and h.at(0.95) is not None
-    assert not h.add(0.5, [0.5])                 # older than the newest
+    assert not h.add(0.95, [0.5])                # older than the newest
     assert not h.add(2.0, [1.0, 2.0])            # other length
     assert not h.add(2.0, [np.nan]) and not h.add(np.inf, [1.0])
     assert h.latest[0] == pytest.approx(0.99)
     assert h.add(h.latest[0], [7.0]) and h.latest[1].tolist() == [7.0]    # same stamp: replaced
+    assert h.add(0.2, [3.0]) and len(h) == 1 and h.at(0.2).tolist() == [3.0]   # the clock jumped back: restart
     h.clear()
     assert len(h) == 0 and h.latest is None
     with pytest.raises(InputError, match='horizon'):

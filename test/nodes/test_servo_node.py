@@ -49,8 +49,9 @@ class Rig:
     def __init__(self, context, world, model=None, overrides=(), seed=0):
         self.world = world
         self.rng = np.random.default_rng(seed)
-        # a generous staleness timeout: a hiccup of the loaded test machine must not halt the servo
-        params = [Parameter('input_timeout', value=INPUT_TIMEOUT)]
+        # a generous staleness timeout: a hiccup of the loaded test machine must not halt the servo; the
+        # full velocity limits (the node's plumbing is under test here, not the tuning of velocity_scale)
+        params = [Parameter('input_timeout', value=INPUT_TIMEOUT), Parameter('velocity_scale', value=1.0)]
         params += [Parameter(k, value=v) for k, v in overrides]
         self.servo = ServoNode(context=context, parameter_overrides=params)
         self.io = Node('servo_test_io', context=context)
@@ -647,3 +648,101 @@ def test_with_the_simulator_node_in_synchronous_ideal_features_mode(ros_context,
         executor.shutdown()
         for n in (io, servo, sim):
             n.destroy_node()
+
+
+# -- issue 11: status reports, latency compensation, motion limits ---------------------------
+def test_idle_status_says_model_and_goal_are_set(make_rig, model):
+    rig = make_rig(with_model=False)
+    rig.cycle(apply=False)
+    assert 'waiting for a model, a goal and start' in rig.status()['message']
+    rig.publish_model(model)
+    rig.cycle(apply=False)
+    assert 'waiting for a goal and start' in rig.status()['message']
+    rig.teach(rig.world.joint_positions())
+    rig.cycle(apply=False)
+    message = rig.status()['message']
+    assert 'model and goal set, waiting for start' in message and 'a model' not in message
+
+
+def test_reports_between_updates_publish_no_command_mid_motion(make_rig, model):
+    rig = make_rig()
+    start_on(rig, 'translate')
+    for _ in range(3):
+        assert rig.cycle() == 'running'
+    moving = rig.commands[-1]
+    assert np.abs(moving).max() > 0
+    n = len(rig.commands)
+    bad = ProjectiveModel.from_yaml(model.to_yaml())
+    rig.model_pub.publish(String(data=bad.to_yaml().replace('joint6', 'wrist')))     # refused
+    goal = rig.frame()
+    rig.goal_pub.publish(features_to_msg(goal))                                        # accepted while running
+    k = rig.servo.published_statuses
+    assert spin_until(rig.executor, lambda: rig.servo.published_statuses >= k + 2, 5.0)
+    rig.sync()
+    assert 'refused' in ' '.join(s.message for s in rig.statuses[-2:])
+    assert rig.status()['state'] == 'running' and len(rig.commands) == n          # no zero in the motion
+    assert rig.cycle() == 'running' and np.abs(rig.commands[-1]).max() > 0
+
+
+@pytest.mark.parametrize('compensate', [True, False])
+def test_latency_compensation_uses_the_joint_states_at_the_image_stamp(make_rig, compensate):
+    """Joint states stamped on the node's clock; a frame of the arm 0.1 s ago: the servo's error is now's."""
+    def stamped(q, t):
+        msg = JointState()
+        msg.header.stamp = sec_to_stamp(t)
+        msg.name = list(rig.world.joint_names)
+        msg.position = [float(v) for v in q]
+        rig.joints_pub.publish(msg)
+
+    rig = make_rig(overrides=[('latency_compensation', compensate)])
+    start_on(rig, 'translate')
+    q_then = rig.world.joint_positions()
+    frame_then = rig.world.ideal_features(0.0, rig.rng)
+    rig.world.set_joint_positions(q_then + np.radians([1.0, -1.0, 0.5, 2.0, -1.0, 1.5]))
+    frame_now = rig.world.ideal_features(0.0, rig.rng)
+    t = rig.servo.get_clock().now().nanoseconds * 1e-9
+    n = rig.servo.joint_states_received
+    stamped(q_then, t - 0.1)
+    stamped(rig.world.joint_positions(), t)
+    assert spin_until(rig.executor, lambda: rig.servo.joint_states_received >= n + 2, 5.0)
+    m, k = rig.servo.updates, len(rig.errors)
+    msg = features_to_msg(frame_then)
+    msg.header.stamp = sec_to_stamp(t - 0.1)
+    rig.features_pub.publish(msg)
+    assert spin_until(rig.executor, lambda: rig.servo.updates > m and len(rig.errors) > k, 5.0)
+    rig.sync()
+    goal = rig.servo.controller.goal.stack()
+    expected = (frame_now if compensate else frame_then).stack() - goal
+    assert rig.status()['latency_compensated'] == ('true' if compensate else 'false')
+    assert np.abs(rig.errors[-1] - expected).max() < 1e-3                 # the exact model: exactly now's
+    assert np.abs(frame_now.stack() - frame_then.stack()).max() > 10       # px: the motion is large
+
+
+def test_a_stop_ramps_down_and_a_stale_input_halts_at_once_with_acceleration_limits(make_rig):
+    rig = make_rig(overrides=[('acceleration_limits', [2.0])])
+    start_on(rig, 'translate')
+    firsts = []
+    for _ in range(6):
+        assert rig.cycle() == 'running'
+        firsts.append(np.abs(rig.commands[-1]).max())
+    assert firsts[0] <= 2.0 * 0.1 + 1e-9 and all(b > a for a, b in zip(firsts, firsts[1:]))   # a smooth start
+    n = len(rig.commands)
+    res = rig.call('stop')
+    assert res.success
+    rig.spin(1.0)                                 # the watchdog timer sends the ramp's steps
+    rig.sync()
+    ramp = [np.abs(c).max() for c in rig.commands[n:]]
+    assert len(ramp) > 3 and ramp[-1] == 0 and ramp[0] > 0
+    assert all(b <= a for a, b in zip(ramp, ramp[1:]))
+    assert rig.status()['state'] == 'idle'
+    # a stale input: zero at once, no ramp
+    start_on(rig, 'translate')
+    for _ in range(4):
+        assert rig.cycle() == 'running'
+    n = len(rig.commands)
+    assert np.abs(rig.commands[-1]).max() > 0
+    wait_for_halt(rig, keep_publishing='joints')
+    rig.spin(0.2)
+    rig.sync()
+    assert_halted_with_zeros(rig, 'halted_stale_input', n)
+    assert len(rig.commands) == n + 1

@@ -36,7 +36,8 @@ def model():
 
 
 def controller(model, rng, q_goal=Q_GOAL, goal_q=True, **settings):
-    cfg = ServoConfig(joints=JOINTS, **settings)
+    """A controller on the synthetic plant; no velocity limits unless given (the plant has none: the law alone)."""
+    cfg = ServoConfig(joints=JOINTS, **{'velocity_limits': None, **settings})
     ctl = ServoController(cfg, model)
     ctl.set_goal(frame(model, q_goal, rng), q_goal if goal_q else None)
     return ctl
@@ -106,7 +107,7 @@ def test_command_order_may_differ_from_the_chain_order(model):
     order = [4, 0, 5, 2, 1, 3]
     names = tuple(JOINTS[k] for k in order)
     straight = controller(model, rng)
-    shuffled = ServoController(ServoConfig(joints=names), model)
+    shuffled = ServoController(ServoConfig(joints=names, velocity_limits=None), model)
     shuffled.set_goal(frame(model, Q_GOAL, rng), Q_GOAL[order])
     straight.start()
     shuffled.start()
@@ -233,15 +234,14 @@ def test_velocity_limits_scale_the_whole_vector(model):
     free = controller(model, rng)
     free.start()
     raw = free.step(frame(model, Q_START, rng), Q_START, 0.0).command
-    ctl = controller(model, rng, velocity_limits=0.2)
+    ctl = controller(model, rng, velocity_limits=0.2, velocity_scale=0.25)
     ctl.start()
     out = ctl.step(frame(model, Q_START, rng), Q_START, 0.0)
-    # the servo uses velocity_scale (default 0.25) of the hardware limits
-    assert ctl.config.velocity_scale == 0.25
+    # the servo uses velocity_scale of the hardware limits
     assert np.abs(out.command).max() == pytest.approx(0.05)
     np.testing.assert_allclose(out.command / np.abs(out.command).max(), raw / np.abs(raw).max(), rtol=1e-9)
     assert out.scale < 1 and out.level == WARN and 'velocity limits' in out.message
-    full = controller(model, rng, velocity_limits=0.2, velocity_scale=1.0)
+    full = controller(model, rng, velocity_limits=0.2)
     full.start()
     assert np.abs(full.step(frame(model, Q_START, rng), Q_START, 0.0).command).max() == pytest.approx(0.2)
 
@@ -463,11 +463,12 @@ def test_average_frames_divides_the_noise(model):
 # -- motion limits, latency compensation, reports ----------------------------------------------
 def test_acceleration_limits_start_without_a_velocity_step(model):
     rng = np.random.default_rng(40)
-    free = controller(model, rng, velocity_limits=1.0)
+    free = controller(model, rng, velocity_limits=1.0, velocity_scale=0.25)
     free.start(Q_START, 0.0)
     wanted = free.step(frame(model, Q_START, rng), Q_START, DT).command
     assert np.abs(wanted).max() == pytest.approx(0.25)                # 0.25 x the hardware limit
-    ctl = controller(model, rng, velocity_limits=1.0, acceleration_limits=2.0, tolerance_px=0.05)
+    ctl = controller(model, rng, velocity_limits=1.0, velocity_scale=0.25, acceleration_limits=2.0,
+                     tolerance_px=0.05)
     ctl.start(Q_START, 0.0)
     outs, q = run(ctl, model, rng, Q_START, t0=DT)
     first = outs[0].command
@@ -482,7 +483,7 @@ def test_acceleration_limits_start_without_a_velocity_step(model):
 @pytest.mark.parametrize('how', ['stop', 'pause'])
 def test_a_requested_stop_ramps_down_at_the_acceleration_limit(model, how):
     rng = np.random.default_rng(41)
-    ctl = controller(model, rng, velocity_limits=1.0, acceleration_limits=1.0)
+    ctl = controller(model, rng, velocity_limits=1.0, velocity_scale=0.25, acceleration_limits=1.0)
     ctl.start(Q_START, 0.0)
     outs, q = run(ctl, model, rng, Q_START, frames=12, t0=DT)
     last = outs[-1].command
@@ -510,7 +511,7 @@ def test_a_requested_stop_ramps_down_at_the_acceleration_limit(model, how):
 @pytest.mark.parametrize('halt', ['stale', 'joint limit', 'invalid'])
 def test_a_halt_on_a_fault_commands_zero_at_once_even_with_acceleration_limits(model, halt):
     rng = np.random.default_rng(42)
-    settings = {'velocity_limits': 1.0, 'acceleration_limits': 1.0, 'input_timeout': 0.1}
+    settings = {'velocity_limits': 1.0, 'velocity_scale': 0.25, 'acceleration_limits': 1.0, 'input_timeout': 0.1}
     if halt == 'joint limit':
         upper = np.full(6, np.inf)
         upper[3] = Q_START[3] + np.radians(3.0)
