@@ -65,26 +65,26 @@ def element_displacements(generators, kinds, q) -> np.ndarray:
     True
     """
     G, q = _check_chain(generators, kinds, q)
-    E = joint_exp(G, q, kinds)
-    out = np.empty_like(E)
-    acc = np.eye(4)
-    for i in range(len(E)):
-        acc = acc @ E[i]
-        out[i] = acc
-    return out
+    return np.array(_prefix_products(joint_exp(G, q, kinds))[1:])
+
+
+def _prefix_products(E) -> list:
+    """``[I, E_0, E_0 E_1, ..., E_0 ... E_{n-1}]``: prefix[k] is HH_{k-1} (0-based, eq. 34)."""
+    prefix = [np.eye(4)]
+    for k in range(len(E)):
+        prefix.append(prefix[-1] @ E[k])
+    return prefix
 
 
 def _joint_factors(G, G2, kinds, q):
     """Per joint k: ``A_k = HH_{k-1} G_k S_k`` with ``S_k = E_k ... E_n``, and ``HH_n``."""
     E = joint_exp(G, q, kinds, G2)
     n = len(E)
-    prefix = [np.eye(4)]               # prefix[k] = E_0 ... E_{k-1} (HH_{k-1}, 0-based)
-    for k in range(n - 1):
-        prefix.append(prefix[-1] @ E[k])
+    prefix = _prefix_products(E)
     suffix = [E[n - 1]]                # reversed: suffix[j] = E_{n-1-j} ... E_{n-1}
     for k in range(n - 2, -1, -1):
         suffix.append(E[k] @ suffix[-1])
-    return np.array(prefix) @ G @ np.array(suffix[::-1]), prefix[-1] @ E[n - 1]
+    return np.array(prefix[:-1]) @ G @ np.array(suffix[::-1]), prefix[-1]
 
 
 def point_jacobian(generators, kinds, q, M0, generators_sq=None):

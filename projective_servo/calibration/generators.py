@@ -19,7 +19,16 @@ from scipy.optimize import least_squares
 
 from ..displacement import displacement_from_points
 from ..errors import CalibrationError, DegenerateError, InputError
-from ..joints import J_ROTATION, J_TRANSLATION, REVOLUTE, joint_log, prot_exp, ptrans_exp
+from ..joints import (
+    J_ROTATION,
+    J_TRANSLATION,
+    REVOLUTE,
+    joint_log,
+    prot_exp,
+    prot_generator,
+    ptrans_exp,
+    ptrans_generator,
+)
 from ..projection import perspective_jacobian, project
 from .problem import MIN_MARKERS, CalibrationSettings
 from .reconstruction import Reconstruction
@@ -147,10 +156,9 @@ def _fit_joint(H0, kind, dq, M0, P_left, P_right, left, right, max_nfev):
     movedv = np.repeat(np.abs(dq) > 0, N * 2).reshape(V, N, 2) & mask
     rmov = (np.stack([project(P, parts(res.x)[4], check=False) for P in Ps], axis=2) - obs)[movedv]
     rms = float(np.sqrt(np.mean(rmov ** 2))) if len(rmov) else float(np.sqrt(np.mean(r ** 2)))
-    H = res.x[:16].reshape(4, 4)
     try:
-        G = np.linalg.solve(H, Jh @ H)
-    except np.linalg.LinAlgError:
+        G = (prot_generator if kind == REVOLUTE else ptrans_generator)(res.x[:16].reshape(4, 4))   # eqs. 24, 30
+    except (DegenerateError, InputError):
         return None, np.inf, None
     if not np.isfinite(G).all():
         return None, np.inf, None
