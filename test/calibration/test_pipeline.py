@@ -44,6 +44,7 @@ def test_pipeline_reaches_the_truth_started_optimum(name, scene, protocol, missi
     names = [s['name'] for s in result.stages]
     assert names == ['epipolar', 'generators', 'upgrade', 'twists', 'bundle']
     assert all('seconds' in s for s in result.stages)
+    assert result.stages[-1]['robust_rms_px'] is not None   # CalibrationSettings.robust by default
 
 
 def test_multi_angle_protocol_reaches_the_per_frame_noise():

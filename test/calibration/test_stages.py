@@ -56,10 +56,7 @@ def test_views_name_what_is_missing():
 
 
 def test_settings_reach_the_stages():
-    obs = _exact_views().obs
-    robust = calibrate(obs)
-    plain = calibrate(obs, CalibrationSettings(robust=False, accept_sigma=1.0))
-    assert robust.stages[-1]['robust_rms_px'] is not None
-    assert plain.stages[-1]['robust_rms_px'] is None
-    assert plain.stages[1]['threshold_px'] == robust.stages[1]['threshold_px'] == 0.05
-    assert plain.rms < 1e-6 and robust.rms < 1e-6
+    plain = calibrate(_exact_views().obs, CalibrationSettings(robust=False, accept_sigma=1.0, outlier_px=2.0))
+    assert plain.stages[-1]['robust_rms_px'] is None          # the default (robust) run: test_pipeline
+    assert plain.stages[1]['threshold_px'] == 0.05
+    assert plain.rms < 1e-6
