@@ -156,6 +156,8 @@ def test_a_refused_change_leaves_the_node_unchanged(ros_context):
         assert not result.successful and 'count: 7 is refused' in result.reason
         assert node.get_parameter('scale').value == 1.5 and node.parameters.get(Example).scale == 1.5
         assert node.applied == []
+        result = node.set_parameters([Parameter('limits')])[0]         # NOT_SET would undeclare it
+        assert not result.successful and 'cannot be unset' in result.reason and node.has_parameter('limits')
         result = node.set_parameters([Parameter('limits', value=['x'])])[0]
         assert not result.successful and result.reason.startswith('limits: expected a number')
         # accepted: applied in the post-set callback, typed as users type them
