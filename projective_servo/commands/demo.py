@@ -32,7 +32,7 @@ def add_arguments(parser):
     parser.add_argument('--no-record', action='store_true', help='do not record a bag')
     parser.add_argument('--no-analyze', action='store_true', help='do not analyse the bag afterwards')
     parser.add_argument('--servo-timeout', type=positive_float, default=120.0, help='seconds allowed for servoing')
-    parser.add_argument('--input-timeout', type=positive_float, default=0.3,
+    parser.add_argument('--input-timeout', type=positive_float, default=0.5,
                         help="the servo's staleness timeout on features and joint states (s, > 0)")
 
 
@@ -128,7 +128,8 @@ def run(args) -> int:
         launcher.start(NodeSpec('calibrator_node', {'model_path': str(out / 'MODEL.yaml'), 'joints': joints}))
         # five nodes share two cores here: allow three frame periods (20 Hz) of input silence before the
         # staleness halt instead of the servo's default 0.1 s, which a busy machine exceeds now and then
-        launcher.start(NodeSpec('servo_node', {'joints': joints, 'input_timeout': args.input_timeout}))
+        launcher.start(NodeSpec('servo_node', {'joints': joints, 'input_timeout': args.input_timeout,
+                                               'use_sim_time': True}))     # input ages on the simulator's clock
         outcome = _drive(launcher, q_start, q_goal, joints, args.servo_timeout)
     summary = {'task': task, 'joints': joints, 'q_start': list(map(float, q_start)), **outcome.__dict__,
                'joint_error_deg': outcome.joint_error_deg}
