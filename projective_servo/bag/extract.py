@@ -51,11 +51,11 @@ TOPICS = {
     'velocity': topics.VELOCITY_COMMANDS,
     'trajectory': topics.TRAJECTORY,
     'model': topics.MODEL,
-    'servo_error': '/servo/error',
-    'servo_status': '/servo/status',
-    'servo_goal': '/servo/goal_features',
-    'calibrator_status': '/calibrator/status',
-    'clock': '/clock',
+    'servo_error': topics.private(topics.SERVO_NODE, topics.SERVO_ERROR),
+    'servo_status': topics.private(topics.SERVO_NODE, topics.STATUS),
+    'servo_goal': topics.private(topics.SERVO_NODE, topics.SERVO_GOAL_FEATURES),
+    'calibrator_status': topics.private(topics.CALIBRATOR_NODE, topics.STATUS),
+    'clock': topics.CLOCK,
 }
 
 def _stamp(header) -> float:
