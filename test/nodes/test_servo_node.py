@@ -746,3 +746,5 @@ def test_a_stop_ramps_down_and_a_stale_input_halts_at_once_with_acceleration_lim
     rig.sync()
     assert_halted_with_zeros(rig, 'halted_stale_input', n)
     assert len(rig.commands) == n + 1
+    # the halt's status keeps the latest error figures (it printed 'image error rms nan px')
+    assert rig.status()['error_rms_px'] != 'nan' and float(rig.status()['error_rms_px']) > 0
