@@ -21,6 +21,17 @@ expected (``gain:=4``), integer arrays (rclpy hands them as ``array.array``) whe
 are expected.
 
 Pure Python: no rclpy here, so the core may use it.
+
+>>> @dataclass(frozen=True)
+... class Example:
+...     gain: float = setting(4.0, 'the gain, 1/s', range=(0.0, 10.0))
+...     limits: tuple | None = setting(None, 'limits, rad; [] = none', kind='float[]')
+>>> build(Example, {'gain': 2, 'limits': []})
+Example(gain=2.0, limits=None)
+>>> build(Example, {'gain': 11.0})
+Traceback (most recent call last):
+    ...
+projective_servo.settings.SettingError: gain: 11.0 is out of its range [0, 10]
 """
 from __future__ import annotations
 
