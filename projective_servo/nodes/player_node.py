@@ -28,9 +28,10 @@ from ..settings import setting
 from .parameters import NodeParameters
 from .running import run_node
 
-__all__ = ['COMMAND_TOPICS', 'CONFIG_OVERRIDES', 'SETTINGS', 'PlayerNode', 'PlayerSettings', 'main', 'offer_qos',
-           'playback_topics']
+__all__ = ['COMMAND_TOPICS', 'CONFIG_OVERRIDES', 'NODE_NAME', 'SETTINGS', 'PlayerNode', 'PlayerSettings', 'main',
+           'offer_qos', 'playback_topics']
 
+NODE_NAME = topics.PLAYER_NODE
 #: topics that command the robot: not replayed unless named in ``replay_command_topics``
 COMMAND_TOPICS = topics.COMMAND_TOPICS
 
@@ -101,7 +102,7 @@ class PlayerNode(Node):
     """Replays a bag onto the graph; see the module docstring."""
 
     def __init__(self, **kwargs):
-        super().__init__(topics.PLAYER_NODE, **kwargs)
+        super().__init__(NODE_NAME, **kwargs)
         self.parameters = NodeParameters(self, SETTINGS, apply=self._apply_settings)
         self.settings = settings = self.parameters.get(PlayerSettings)
         path = settings.bag
@@ -246,7 +247,7 @@ class PlayerNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(PlayerNode, topics.PLAYER_NODE, args)
+    return run_node(PlayerNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':

@@ -34,8 +34,10 @@ from .conversions import status_msg
 from .parameters import NodeParameters
 from .running import run_node
 
-__all__ = ['CONFIG_OVERRIDES', 'SETTINGS', 'RecorderNode', 'RecorderSettings', 'default_bag_name', 'main',
-           'offered_profile']
+__all__ = ['CONFIG_OVERRIDES', 'NODE_NAME', 'SETTINGS', 'RecorderNode', 'RecorderSettings', 'default_bag_name',
+           'main', 'offered_profile']
+
+NODE_NAME = topics.RECORDER_NODE
 
 
 def default_bag_name() -> str:
@@ -100,7 +102,7 @@ class RecorderNode(Node):
     """Records topics into a rosbag2 MCAP bag; see the module docstring."""
 
     def __init__(self, **kwargs):
-        super().__init__(topics.RECORDER_NODE, **kwargs)
+        super().__init__(NODE_NAME, **kwargs)
         self.parameters = NodeParameters(self, SETTINGS, apply=self._apply_settings)
         self.settings = settings = self.parameters.get(RecorderSettings)
         output = settings.output or default_bag_name()
@@ -254,7 +256,7 @@ class RecorderNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(RecorderNode, topics.RECORDER_NODE, args)
+    return run_node(RecorderNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':

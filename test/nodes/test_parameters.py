@@ -104,6 +104,7 @@ def test_config_file_values_are_the_declared_defaults_or_documented_overrides(ex
     # rclpy's own loader: values typed as a node receives them (integer arrays as array.array)
     values = {n: Parameter.from_parameter_msg(p).value
               for n, p in parameter_dict_from_yaml_file(str(path), target_nodes=[node_name]).items()}
+    assert module.NODE_NAME == node_name and values, f'{executable}.yaml: no parameters for node {node_name}'
     declared = {s.name: s for schema in module.SETTINGS for s in settings_of(schema)}
     assert set(values) <= set(declared), f'{executable}.yaml sets undeclared parameters'
     text = path.read_text()
