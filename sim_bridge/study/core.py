@@ -12,24 +12,18 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from projective_servo.calibration import (
-    MIN_MARKERS,
-    calibrate,
-    multi_angle_protocol,
-    paper_protocol,
-)
+from projective_servo.calibration import calibrate
 from projective_servo.errors import ProjectiveServoError
-from projective_servo.observations import Observations
 from projective_servo.servo import (
     ServoConfig,
     ServoController,
     ServoState,
-    average_frames,
 )
 
 from ..baselines import BroydenJacobian, RLSBroydenJacobian, TrueJacobian, explore_jacobian
 from ..evaluation import RANK_TOLERANCE, joint_error_bound, true_image_jacobian
 from ..world import StereoArmWorld
+from .acquisition import FALLBACK_SCALES, PROTOCOLS, acquire, model_error_px, teach_goal
 
 __all__ = [
     'FACE_MARKERS',
@@ -62,8 +56,6 @@ PAPER_ERRORS_DEG = {0.5: (0.04, 0.15, 0.23, 0.31, 0.10, 1.5), 0.1: (0.01, 0.04, 
 PAPER_ITERATIONS = 20
 #: The paper's three markers on the visible face of the gripper (ids of config/scene_puma.yaml).
 FACE_MARKERS = (0, 1, 2)
-#: Trial-motion protocols by name.
-PROTOCOLS = {'paper': paper_protocol, 'multi': multi_angle_protocol}
 #: Where the pixel noise is: ``loop`` = in the acquisition, the taught goal and every servo frame (the
 #: project's reading); ``acquisition`` = in the acquisition only, the servo sees exact projections and an
 #: exact goal image (the paper's, as we read section 6: what remains is the model's error).
@@ -252,79 +244,6 @@ class RunResult:
         return d
 
 
-# -- acquisition and teaching ---------------------------------------------------------------------
-
-#: Multiples of a trial offset tried, in order, when the protocol's pose loses the markers.
-FALLBACK_SCALES = (-1.0, 0.75, -0.75, 0.5, -0.5)
-
-
-def _seen(world: StereoArmWorld, q) -> int:
-    world.set_joint_positions(q)
-    left, right = world.true_projections()
-    return int((np.isfinite(left).all(axis=1) & np.isfinite(right).all(axis=1)).sum())
-
-
-def acquire(world: StereoArmWorld, zero_reference, protocol: str, sigma: float, rng) -> tuple[Observations, dict]:
-    """Visit a protocol's poses and take one noisy frame of every marker at each.
-
-    A pose leaving fewer than :data:`~projective_servo.calibration.MIN_MARKERS` markers in both
-    images is replaced, as an operator would, by the first of the same trial motion reversed or
-    shortened (:data:`FALLBACK_SCALES` of its offset from the zero reference) that keeps them in view
-    and is not one of the protocol's poses; failing that it is dropped. (At ``bent_home`` the gripper leaves
-    the images at -20 deg of joint 2; at the stretched ``home`` at +20 deg.)
-
-    Returns
-    -------
-    Observations
-    changes : dict
-        ``replaced``: [(protocol pose, visited pose)] and ``dropped``: [protocol pose], in degrees.
-    """
-    kinds = list(world.joint_kinds)
-    q0 = np.asarray(zero_reference, dtype=float)
-    lo, hi = world.lower_limits, world.upper_limits
-    poses = np.clip(PROTOCOLS[protocol](q0, kinds), lo, hi)
-    visited: list = []
-    changes: dict = {'replaced': [], 'dropped': []}
-    for q in poses:
-        chosen = q if _seen(world, q) >= MIN_MARKERS else None
-        if chosen is None:
-            for scale in FALLBACK_SCALES:
-                alt = np.clip(q0 + scale * (q - q0), lo, hi)
-                duplicate = any(np.allclose(alt, v, atol=1e-9) for v in (*visited, *poses))
-                if not duplicate and _seen(world, alt) >= MIN_MARKERS:
-                    chosen = alt
-                    changes['replaced'].append((np.degrees(q).round(3).tolist(), np.degrees(alt).round(3).tolist()))
-                    break
-            else:
-                changes['dropped'].append(np.degrees(q).round(3).tolist())
-                continue
-        visited.append(chosen)
-    lefts, rights = [], []
-    for q in visited:
-        world.set_joint_positions(q)
-        f = world.ideal_features(sigma, rng)
-        lefts.append(f.left)
-        rights.append(f.right)
-    obs = Observations(list(zip(world.joint_names, kinds)), q0.copy(), np.array(visited), np.array(lefts),
-                       np.array(rights))
-    return obs, changes
-
-
-def model_error_px(world: StereoArmWorld, model, q_start, q_goal, samples: int = 11) -> float:
-    """RMS pixel error of ``model``'s predictions of all markers on the straight joint path start -> goal."""
-    errs = []
-    for a in np.linspace(0.0, 1.0, samples):
-        q = q_start + a * (q_goal - q_start)
-        world.set_joint_positions(q)
-        tl, tr = world.true_projections()
-        ids = world.marker_ids
-        pl, pr = model.predict(q, ids)
-        errs.append(np.concatenate([(pl - tl).ravel(), (pr - tr).ravel()]))
-    e = np.concatenate(errs)
-    e = e[np.isfinite(e)]
-    return float(np.sqrt(np.mean(e ** 2))) if len(e) else float('nan')
-
-
 def learn_model(world: StereoArmWorld, protocol: str, sigma: float, seed: int, settings: StudySettings):
     """Acquisition + calibration; returns (model or None, info dict). Independent of the task."""
     zero_task, q0 = zero_reference(world, settings)
@@ -341,12 +260,6 @@ def learn_model(world: StereoArmWorld, protocol: str, sigma: float, seed: int, s
         return None, info
     info.update(seconds=time.perf_counter() - t0, calibration_rms_px=result.rms)
     return result.model, info
-
-
-def teach_goal(world: StereoArmWorld, q_goal, sigma: float, rng, frames: int):
-    """The goal taught by showing: the mean of ``frames`` noisy frames at ``q_goal``."""
-    world.set_joint_positions(q_goal)
-    return average_frames([world.ideal_features(sigma, rng) for _ in range(frames)])
 
 
 # -- the loop -------------------------------------------------------------------------------------
@@ -379,11 +292,19 @@ def image_path_deviation(errors) -> float:
 
 
 def servo_config(world: StereoArmWorld, markers, sigma: float, settings: StudySettings) -> ServoConfig:
-    """The servo settings every method shares."""
+    """The servo settings every method shares.
+
+    The joint-limit margins are the servo's defaults (0.1 and 0.02, rad or m) but at most 10 % and 2 % of
+    each joint's range: a prismatic joint of 16 cm would otherwise be slowed over most of its stroke.
+    """
+    span = world.upper_limits - world.lower_limits
+    slow = np.where(np.isfinite(span), np.minimum(0.1, 0.1 * span), 0.1)
+    halt = np.where(np.isfinite(span), np.minimum(0.02, 0.02 * span), 0.02)
     return ServoConfig(joints=tuple(world.joint_names), markers=tuple(markers), gain=settings.gain,
                        velocity_limits=tuple(world.velocity_limits), position_lower=tuple(world.lower_limits),
                        position_upper=tuple(world.upper_limits), tolerance_px=settings.tolerance_px(sigma),
-                       settle_frames=settings.settle_frames)
+                       settle_frames=settings.settle_frames, limit_slow_margin=tuple(map(float, slow)),
+                       limit_halt_margin=tuple(map(float, halt)))
 
 
 def servo_loop(world: StereoArmWorld, model, goal, config: ServoConfig, sigma: float, rng, max_frames: int,

@@ -254,7 +254,7 @@ def dq20_table(rows) -> str:
         for r in rows:
             if r['sigma'] == sigma:
                 lines.append(f'| {r["scene"]} | {r["task"]} | {r["method"]} | {sigma:g} | {r["markers"]} | {r["runs"]} '
-                             f'| {_fmt(r["dq20_deg"], 3)} |')
+                             f'| {_fmt(r["dq20_deg"], 4)} |')
     return head + '\n'.join(lines) + '\n'
 
 

@@ -24,7 +24,9 @@ def kuka():
 
 
 def test_shipped_scenes_are_the_config_scene_files():
-    assert [p.name for p in shipped_scenes()] == ['scene_kuka.yaml', 'scene_prismatic.yaml', 'scene_puma.yaml']
+    names = [p.name for p in shipped_scenes()]
+    assert names == sorted(names) and {'scene_kuka.yaml', 'scene_prismatic.yaml', 'scene_puma.yaml'} <= set(names)
+    assert all(p.parent == config_file('scene_puma.yaml').parent for p in shipped_scenes())
 
 
 def test_random_tasks_are_admissible_and_reproducible(world):
