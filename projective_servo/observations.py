@@ -40,6 +40,8 @@ from .joints import JOINT_TYPES
 __all__ = ['FORMAT', 'Observations']
 
 FORMAT = 'projective_servo/observations/v1'
+#: the largest |u| or |v| taken for a pixel: no image is ten million pixels wide
+MAX_PIXEL = 1e7
 
 
 def _pixels(rows, n_markers, where):
@@ -143,10 +145,17 @@ class Observations:
             raise ModelFileError(f'views: left {self.left.shape} and right {self.right.shape} differ in shape')
         if self.left.shape[1] == 0:
             raise ModelFileError('views: no markers')
+        self.marker_ids = _marker_ids(self.marker_ids, self.left.shape[1])
+        for name, arr in (('left', self.left), ('right', self.right)):
+            with np.errstate(invalid='ignore'):
+                far = np.argwhere(np.abs(arr) > MAX_PIXEL)
+            if len(far):
+                v, k = int(far[0][0]), int(far[0][1])
+                raise ModelFileError(f'views[{v}].{name}: marker {int(self.marker_ids[k])} at pixel '
+                                     f'{arr[v, k].tolist()} is beyond {MAX_PIXEL:g} px: not a pixel position')
         # a marker is seen in an image only with both coordinates
         for arr in (self.left, self.right):
             arr[np.isnan(arr).any(axis=2)] = np.nan
-        self.marker_ids = _marker_ids(self.marker_ids, self.left.shape[1])
 
     # -- properties -------------------------------------------------------------------------
     @property

@@ -49,7 +49,8 @@ try:  # small dense solves: BLAS threads only contend (10x slower on a loaded 2-
 except ImportError:  # pragma: no cover
     threadpool_limits = None
 
-__all__ = ['MIN_MARKERS', 'CalibrationResult', 'CalibrationSettings', 'calibrate', 'check_observations']
+__all__ = ['MIN_MARKERS', 'CalibrationResult', 'CalibrationSettings', 'calibrate', 'check_observations',
+           'poor_result_warnings']
 
 
 @dataclass
@@ -110,7 +111,7 @@ def calibrate(observations: Observations, settings: CalibrationSettings | None =
         gens = fit_generators(rec, settings)
         frames = score_frames(rec, gens, settings)
         best = best_adjustment(rec, gens, frames, settings)
-        return _result(rec, [rec.report, gens.report, *best.stages], best, t_start)
+        return _result(rec, [rec.report, gens.report, *best.stages], best, t_start, settings)
 
 
 def _angle_consistency(state, views: Views, left, right):
@@ -136,8 +137,28 @@ def _angle_consistency(state, views: Views, left, right):
     return out
 
 
-def _result(rec: Reconstruction, stages: list, best: Attempt, t_start: float) -> CalibrationResult:
-    """The model of the best attempt and its quality figures."""
+def poor_result_warnings(quality: dict, q: np.ndarray, factor: float) -> list[str]:
+    """Why a calibration result is poor: its RMS ``factor`` times above the noise level the epipolar
+    residuals give; a view ``2 factor`` times above both that and the median view (named, worst
+    first); [] for a good result."""
+    sigma = max(float(quality['noise_estimate_px']), 1e-6)
+    rms = float(quality['rms_px'])
+    out = []
+    if rms > factor * sigma:
+        out.append(f'poor model: reprojection RMS {rms:.3g} px is {rms / sigma:.1f} times the noise level '
+                   f'{sigma:.3g} px of the features')
+    per = np.array([np.nan if v is None else v for v in quality['per_view_rms_px']], float)
+    median = float(np.nanmedian(per)) if np.isfinite(per).any() else np.nan
+    worst_first = sorted(np.flatnonzero(per > 2 * factor * max(sigma, median)), key=lambda v: -per[v])
+    for v in worst_first:
+        out.append(f'view {v} (q = {np.round(q[v], 4).tolist()}) reprojects at {per[v]:.3g} px, the median view at '
+                   f'{median:.3g} px: its joint readings or its features disagree with the other views')
+    return out
+
+
+def _result(rec: Reconstruction, stages: list, best: Attempt, t_start: float,
+            settings: CalibrationSettings) -> CalibrationResult:
+    """The model of the best attempt and its quality figures (and warnings if it is poor)."""
     views, sub, recon = rec.views, best.state, best.recon
     obs = views.obs
     left, right = (x[:, recon] for x in views.only(recon))
@@ -154,6 +175,9 @@ def _result(rec: Reconstruction, stages: list, best: Attempt, t_start: float) ->
             {'joints': s['joints']} if 'joints' in s else {}) for s in stages],
         'seconds': time.perf_counter() - t_start,
     }
+    quality['warnings'] = poor_result_warnings(quality, obs.q, settings.poor_factor)
+    for warning in quality['warnings']:
+        views.say(f'warning: {warning}')
     points = np.full((obs.n_markers, 4), np.nan)
     points[recon] = np.c_[sub.X, np.ones(len(sub.X))]
     model = ProjectiveModel(joints=[JointSpec(nm, kd) for nm, kd in obs.joints], zero_reference=obs.zero_reference,

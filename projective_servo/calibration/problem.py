@@ -48,6 +48,13 @@ class CalibrationSettings:
     restarts, restart_seed : int
         Restarts of the bundle adjustment from jittered starts when every candidate frame stopped
         above the noise, and their seed.
+    max_noise_px : float
+        The calibration stops after stage 1 when the pixel noise estimated from the epipolar
+        residuals is above this: no start makes a usable model of such views (30 px of noise took
+        six minutes of bundle adjustments to a 36 px model).
+    poor_factor : float
+        The result is reported poor (``quality['warnings']``) when its RMS, or a view's, is above
+        this many times the noise level.
     """
 
     accept_sigma: float = 2.0
@@ -60,6 +67,8 @@ class CalibrationSettings:
     outlier_px: float = 3.0
     restarts: int = 6
     restart_seed: int = 20260
+    max_noise_px: float = 5.0
+    poor_factor: float = 3.0
 
 
 def _say(_message: str) -> None:

@@ -85,6 +85,7 @@ def _without_outliers(views: Views, F: np.ndarray, settings: CalibrationSettings
         return views, 0
     # correspondences off the epipolar geometry (mismatched or misdetected markers) are dropped
     where = np.argwhere(vis)[outliers]
+    _check_views_keep_markers(views, where, cut, float(np.median(dist)))
     left, right = obs.left.copy(), obs.right.copy()
     left[where[:, 0], where[:, 1]] = np.nan
     right[where[:, 0], where[:, 1]] = np.nan
@@ -92,6 +93,22 @@ def _without_outliers(views: Views, F: np.ndarray, settings: CalibrationSettings
     views.say(f'epipolar: {int(outliers.sum())} correspondence(s) farther than {cut:.3g} px from the epipolar '
               f'geometry dropped')
     return views, int(outliers.sum())
+
+
+def _check_views_keep_markers(views: Views, where: np.ndarray, cut: float, median: float) -> None:
+    """CalibrationError naming the view(s) whose markers the epipolar outliers would leave too few of."""
+    vis = views.obs.visible
+    dropped = np.bincount(where[:, 0], minlength=views.obs.n_views)
+    left = vis.sum(axis=1) - dropped
+    short = [v for v in range(views.obs.n_views) if dropped[v] and left[v] < MIN_MARKERS]
+    if short:
+        v = short[0]
+        raise CalibrationError(
+            f'view {v} (q = {np.round(views.obs.q[v], 4).tolist()}): {int(dropped[v])} of its {int(vis[v].sum())} '
+            f'markers are off the epipolar geometry of the other views (farther than {cut:.3g} px, the median '
+            f'being {median:.3g} px), leaving {int(left[v])}: its two images disagree (a shifted image, '
+            f'frames of different instants, mismatched markers?)'
+            + (f'; so do views {short[1:]}' if len(short) > 1 else ''))
 
 
 def _zero_reference(views: Views, P_left, P_right):
@@ -138,6 +155,10 @@ def reconstruct(views: Views, settings: CalibrationSettings, rng: np.random.Gene
               'sampson_rms_px': float(np.sqrt(np.mean(d ** 2))), 'noise_estimate_px': sigma,
               'correspondences': len(xl), 'seconds': time.perf_counter() - t0}
     views.say(f'epipolar: {len(xl)} correspondences, Sampson RMS {np.sqrt(np.mean(d ** 2)):.3f} px')
+    if sigma > settings.max_noise_px:
+        raise CalibrationError(f'the pixel noise estimated from the epipolar geometry is {sigma:.3g} px, above '
+                               f'the {settings.max_noise_px:g} px a usable model needs: stopping (are the features '
+                               'noisy, or the two images not taken at the same instant?)')
     if known0.sum() < MIN_MARKERS:
         raise CalibrationError(f'only {int(known0.sum())} markers are seen in both images at the zero reference; '
                                f'at least {MIN_MARKERS} are needed')

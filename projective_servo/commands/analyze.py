@@ -298,6 +298,8 @@ def _calibration_section(obs, recorded, seed, out, summary, lines, log, caveat):
     summary['calibration'] = cal
     fig = _fig_residuals(per_view, out)
     lines.append(f'\nRe-run calibration: reprojection RMS **{result.rms:.3f} px** ({secs:.1f} s).')
+    cal['warnings'] = list(result.model.quality.get('warnings', []))
+    lines.extend(f'- **warning:** {w}' for w in cal['warnings'])
     if 'prediction_gap_px' in cal:
         lines.append(f'Agreement with the recorded model: RMS difference of the predictions at the '
                      f'observed configurations **{cal["prediction_gap_px"]:.3f} px**.')

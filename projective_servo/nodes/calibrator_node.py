@@ -157,11 +157,12 @@ def summary(model: ProjectiveModel) -> str:
             worst_by_unit[unit] = (diff, name)
     largest = ''.join(f'largest |estimated - encoder| {d:.3g} {u} ({nm}); ' for u, (d, nm) in worst_by_unit.items())
     worst = max((v for v in q.get('per_view_rms_px', []) if v is not None), default=0.0)
+    warnings = ''.join(f' WARNING: {w}.' for w in q.get('warnings', []))
     return (f'calibrated from {q.get("views")} views of {q.get("markers_reconstructed")} markers: reprojection RMS '
             f'{q.get("rms_px", float("nan")):.3f} px (noise estimate {q.get("noise_estimate_px", float("nan")):.3f} px)'
             f', worst per-view RMS {worst:.3f} px; '
             f'estimated trial angle vs encoder angle per joint: {", ".join(parts)}; {largest}'
-            f'{q.get("seconds", 0):.1f} s of estimation.')
+            f'{q.get("seconds", 0):.1f} s of estimation.{warnings}')
 
 
 class CalibratorNode(Node):

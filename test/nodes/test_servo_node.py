@@ -268,6 +268,21 @@ def test_unreadable_model_path_is_logged_and_the_node_runs(make_rig, tmp_path, c
     assert message in capfd.readouterr().err
 
 
+def test_a_frame_naming_a_marker_twice_is_ignored(make_rig, model, capfd):
+    from projective_servo.features import StereoFeatures
+    from projective_servo.nodes.conversions import features_to_msg
+    rig = make_rig()
+    left, right = model.predict(model.zero_reference)
+    msg = features_to_msg(StereoFeatures(0.0, model.marker_ids, left, right))
+    data = bytearray(msg.data)
+    data[36:40] = data[0:4]                          # the second point gets the first point's id
+    msg.data = bytes(data)
+    before = rig.servo.updates
+    rig.servo._on_features(msg)
+    assert rig.servo.updates == before               # no control update from it (the last copy is not used)
+    assert 'appear more than once' in capfd.readouterr().err
+
+
 def test_markers_given_as_integers_are_accepted(make_rig, model):
     ids = [int(i) for i in model.marker_ids[:3]]
     rig = make_rig(overrides=[('markers', ids)])   # rclpy hands an integer array as array.array
