@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import CalibrationError
 from ..joints import REVOLUTE, prot_exp
-from ..projection import skew
+from ..projection import dehomogenize, skew
 from .bundle import RigState, bundle_adjust, residuals
 from .generators import Generators, jordan_frames
 from .problem import CalibrationSettings
@@ -101,7 +101,7 @@ def _score_frame(rec: Reconstruction, gens: Generators, use: list, up: UpgradeRe
     H = up.H
     Hinv = np.linalg.inv(H)
     Xh = rec.M0 @ H.T
-    X0 = np.where(known0[:, None], Xh[:, :3] / Xh[:, 3:], 0.0)
+    X0 = np.where(known0[:, None], dehomogenize(Xh), 0.0)
     axes = np.tile([0.0, 0.0, 1.0], (n, 1))
     points = np.zeros((n, 3))
     for k in use:
@@ -268,7 +268,7 @@ def prepare_start(rec: Reconstruction, gens: Generators, frames: FrameCandidates
     names = views.names
     up, state = frame.upgrade, frame.state
     Xa = rec.M_all @ up.H.T
-    X_all = frame.scale * (Xa[..., :3] / Xa[..., 3:] - frame.centre)    # the scored states are centred
+    X_all = frame.scale * (dehomogenize(Xa) - frame.centre)    # the scored states are centred
     X0 = np.where(rec.known0[:, None], state.X, np.nan)
     stages = [{'name': 'upgrade', 'rms_px': frame.rms, 'joints_used': [names[k] for k in frames.use],
                'planar': up.planar, 'skewness': up.skewness.round(4).tolist(),

@@ -29,7 +29,7 @@ from ..joints import (
     ptrans_exp,
     ptrans_generator,
 )
-from ..projection import perspective_jacobian, project
+from ..projection import dehomogenize, perspective_jacobian, project
 from .problem import MIN_MARKERS, CalibrationSettings
 from .reconstruction import Reconstruction
 
@@ -111,7 +111,7 @@ def _fit_joint(H0, kind, dq, M0, P_left, P_right, left, right, max_nfev):
     Ps = (P_left, P_right)
     Jh = J_ROTATION if kind == REVOLUTE else J_TRANSLATION
     Jv = (prot_exp if kind == REVOLUTE else ptrans_exp)(Jh, dq, check=False)     # exp(dq Ĵ), (V, 4, 4)
-    X0 = M0[:, :3] / M0[:, 3:]
+    X0 = dehomogenize(M0)
 
     def parts(x):
         H = x[:16].reshape(4, 4)

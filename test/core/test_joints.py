@@ -119,8 +119,13 @@ def test_joint_log_orients_by_encoder():
     _, G, _ = _revolute(11)
     H = prot_exp(G, -0.4)
     np.testing.assert_allclose(joint_log(H, -0.4, 'revolute'), G, atol=1e-7 * np.abs(G).max())
+    np.testing.assert_allclose(joint_log(-2.5 * H, -0.4, 'revolute'), G, atol=1e-7 * np.abs(G).max())  # any scale
     with pytest.raises(InputError, match='kind'):
         joint_log(H, 0.4, 'helical')
+    with pytest.raises(DegenerateError, match='zero'):
+        joint_log(H, 0.0, 'revolute')
+    T = ptrans_generator(random_projective_frame(np.random.default_rng(2)))
+    np.testing.assert_allclose(joint_log(3.0 * ptrans_exp(T, 0.07), 0.07, 'prismatic'), T, atol=1e-8 * np.abs(T).max())
 
 
 @pytest.mark.parametrize('theta', [0.0, 1e-9, np.pi])
