@@ -215,8 +215,6 @@ def _invert_chain(state, dq, Xm):
     return X
 
 
-
-
 def _refit_twists(rec: Reconstruction, gens: Generators, use: list, state: RigState, X0, X_all,
                   settings: CalibrationSettings) -> dict:
     """Stage 4 proper, in place on ``state``: the twists of the joints not used, or badly represented

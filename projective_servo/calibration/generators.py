@@ -98,8 +98,6 @@ def jordan_frames(G, kind):
     return [H for H in out if np.isfinite(H).all() and np.linalg.cond(H) < 1e8]
 
 
-
-
 def _fit_joint(H0, kind, dq, M0, P_left, P_right, left, right, max_nfev):
     """Per-joint fit: ``G = H_J^-1 Ĵ H_J`` (H_J free, 16 numbers) and the zero-reference points
     (N, 3) free, cameras held, over the zero views (dq = 0) and the joint's views (analytic
