@@ -52,22 +52,26 @@ def _same(a, b) -> bool:
     return a == b
 
 
-def random_part(args, settings) -> str:
-    cases, sizes = [], []
+def random_part(args, settings, publish) -> str:
+    """One scene after the other, the table published after each (a cut run keeps the scenes done)."""
+    results, sizes, seconds = [], [], 0.0
+    text = ''
     for scene in shipped_scenes():
         with StereoArmWorld(scene, render=False) as world:
             tasks = random_tasks(world, args.random, 0, settings)
             markers = world.n_markers
         sizes.append(f'{world.scene.name} ({len(tasks)} tasks, {markers} markers)')
-        cases += [Case(str(scene), t, 0.5, markers, seed, 'loop', method_names(), settings)
-                  for t in tasks for seed in range(args.random_seeds)]
-    t0 = time.perf_counter()
-    results = run_cases(cases, jobs=args.jobs)
-    seconds = time.perf_counter() - t0
-    return (f'### {args.random} random tasks per shipped scene, sigma 0.5 px, every marker, noise in the loop\n\n'
-            f'Scenes: {", ".join(sizes)}; {args.random_seeds} seed(s) per task; {len(results)} runs in '
-            f'{seconds:.0f} s with {args.jobs or "all"} jobs.\n\n'
-            + success_table(success_rows(results, by=('scene',)), by=('scene',)))
+        cases = [Case(str(scene), t, 0.5, markers, seed, 'loop', method_names(), settings)
+                 for t in tasks for seed in range(args.random_seeds)]
+        t0 = time.perf_counter()
+        results += run_cases(cases, jobs=args.jobs)
+        seconds += time.perf_counter() - t0
+        text = (f'### {args.random} random tasks per shipped scene, sigma 0.5 px, every marker, noise in the loop\n\n'
+                f'Scenes: {", ".join(sizes)}; {args.random_seeds} seed(s) per task; {len(results)} runs in '
+                f'{seconds:.0f} s with {args.jobs or "all"} jobs.\n\n'
+                + success_table(success_rows(results, by=('scene',)), by=('scene',)))
+        publish(text)
+    return text
 
 
 def acquisition_part(args) -> str:
@@ -136,15 +140,19 @@ def main():
     settings = StudySettings()
     command = 'python benchmarks/bench_study.py ' + ' '.join(sys.argv[1:])
     parts = [METHODS_NOTE + '\n']
-    steps = [('acquisition', lambda: acquisition_part(args)), ('ratio', lambda: ratio_part(args, settings)),
-             ('random', lambda: random_part(args, settings)), ('default', default_part)]
     t0 = time.perf_counter()
+
+    def publish(text=None):
+        body = '\n'.join(parts + ([text] if text else [])) + f'\nBenchmark wall time so far {time.perf_counter() - t0:.0f} s.'
+        write_section('study', TITLE, body, command=command)
+
+    steps = [('acquisition', lambda: acquisition_part(args)), ('ratio', lambda: ratio_part(args, settings)),
+             ('random', lambda: random_part(args, settings, publish)), ('default', default_part)]
     for name, step in steps:
         if name in args.skip:
             continue
         parts.append(step())
-        body = '\n'.join(parts) + f'\nBenchmark wall time so far {time.perf_counter() - t0:.0f} s.'
-        write_section('study', TITLE, body, command=command)
+        publish()
         print(parts[-1], flush=True)
 
 

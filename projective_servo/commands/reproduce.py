@@ -134,6 +134,7 @@ def run(args) -> int:
     _check(args)
     from sim_bridge.study import StudySettings, method_names, run_cases, write_report
     from sim_bridge.study.report import success_rows
+    from sim_bridge.study.runner import require_dask
 
     from ..errors import InputError
 
@@ -142,6 +143,8 @@ def run(args) -> int:
     unknown = [m for m in methods if m not in known]
     if unknown:
         raise InputError(f'--methods: unknown {unknown}; expected some of {list(known)}')
+    if args.scheduler is not None:
+        require_dask()
     out = output_folder((args.out or Path('runs') / time.strftime('reproduce-%Y%m%d-%H%M%S')).resolve(), '--out')
     settings = StudySettings(max_frames=args.max_frames, zero_task=args.zero_task, gain=args.gain)
     cases = _cases(args, methods, settings)

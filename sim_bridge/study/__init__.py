@@ -68,7 +68,7 @@ from .core import (
     zero_reference,
 )
 from .report import findings, markdown_table, plot_decay, plot_joints, summarize, write_report
-from .runner import Case, Progress, default_jobs, run_cases, run_study
+from .runner import Case, DaskMissingError, Progress, default_jobs, run_cases, run_study
 
 __all__ = [
     'FACE_MARKERS',
@@ -78,6 +78,7 @@ __all__ = [
     'PAPER_ITERATIONS',
     'PROTOCOLS',
     'Case',
+    'DaskMissingError',
     'Progress',
     'RunResult',
     'StudySettings',

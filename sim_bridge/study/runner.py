@@ -27,7 +27,8 @@ from projective_servo.errors import InputError
 from ..world import StereoArmWorld
 from .core import RunResult, StudySettings, StudyTask, learn_model, method_names, run_case
 
-__all__ = ['Case', 'DaskMissingError', 'Progress', 'default_jobs', 'execute', 'model_keys', 'run_cases', 'run_study']
+__all__ = ['Case', 'DaskMissingError', 'Progress', 'default_jobs', 'execute', 'model_keys', 'require_dask', 'run_cases',
+           'run_study']
 
 
 class DaskMissingError(InputError):
@@ -164,15 +165,21 @@ class Progress:
 
 # -- executors ------------------------------------------------------------------------------------
 
+def require_dask() -> None:
+    """DaskMissingError, saying how to install it, unless dask.distributed can be imported."""
+    try:
+        import dask.distributed  # noqa: F401
+    except ImportError:
+        raise DaskMissingError('--scheduler needs dask.distributed, which is not installed: '
+                               'pip install "dask[distributed]" (pinned in requirements-dev.txt)') from None
+
+
 @contextlib.contextmanager
 def _executor(jobs: int, scheduler: str | None):
     """A ``submit(fn, *args) -> future`` and an ``as_completed(futures)`` for the chosen way of running."""
     if scheduler is not None:
-        try:
-            from dask.distributed import Client, LocalCluster, as_completed
-        except ImportError:
-            raise DaskMissingError('--scheduler needs dask.distributed, which is not installed: '
-                                   'pip install "dask[distributed]" (pinned in requirements-dev.txt)') from None
+        require_dask()
+        from dask.distributed import Client, LocalCluster, as_completed
         if scheduler == 'local':
             cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None)
             with cluster, Client(cluster) as client:

@@ -1,6 +1,7 @@
 """The reproduction study: acquisition -> calibration -> teaching -> servoing -> evaluation, and its report."""
 import io
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from projective_servo.resources import config_file
 from sim_bridge.study import (
     PAPER_ERRORS_DEG,
     Case,
+    DaskMissingError,
     Progress,
     RunResult,
     StudySettings,
@@ -173,6 +175,13 @@ def test_records_do_not_depend_on_the_number_of_workers():
         (1, 'acquisition', 'projective-paper'), (0, 'acquisition', 'calibrated'),
         (0, 'acquisition', 'projective-paper')]
     assert all(r.scene == 'puma560_paper' and r.task_family == 'named' for r in serial)
+    for r in serial:
+        assert len(r.dq20_deg) == 6 and r.converged
+        if r.noise == 'acquisition':      # exact servo frames and goal: what the servo measures is the truth
+            assert r.info['tolerance_px'] == 0.05
+            np.testing.assert_allclose(r.error_rms_px, r.true_error_rms_px, rtol=1e-6, atol=1e-3)
+        else:
+            assert abs(r.error_rms_px[-1] - r.true_error_rms_px[-1]) > 0.01
     assert len({json.dumps(r.record()) for r in serial}) == 6          # the cases differ
     for kwargs in ({'jobs': 2}, {'jobs': 2, 'scheduler': 'local'}):
         other = run_cases(cases, progress=False, **kwargs)
@@ -210,3 +219,15 @@ def test_progress_lines_without_a_terminal():
     lines = out.getvalue().splitlines()
     assert lines[0].startswith('runs: 1/4 done, 0 failures') and 's left' in lines[0]
     assert lines[1].startswith('runs: 4/4 done, 1 failures')
+
+
+def test_a_missing_dask_is_said_clearly(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, 'dask.distributed', None)          # import dask.distributed fails
+    with pytest.raises(DaskMissingError, match=r'--scheduler needs dask.distributed.*pip install'):
+        run_cases([], scheduler='local')
+    puma = str(config_file('scene_puma.yaml'))
+    rc = cli_main(['reproduce', '--scene', puma, '--task', 'bent_small', '--random', '0', '--no-hard', '--seeds',
+                   '1', '--sigma', '0.5', '--markers', '7', '--methods', 'calibrated', '--scheduler', 'local',
+                   '--out', str(tmp_path / 'r'), '--quiet'])
+    assert rc == 2 and 'dask.distributed, which is not installed' in capsys.readouterr().err
+    assert not (tmp_path / 'r').exists()                                  # refused before anything is done
