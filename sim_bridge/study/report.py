@@ -48,6 +48,17 @@ def _fmt(values, digits=2):
     return ', '.join(f'{v:.{digits}f}' for v in values)
 
 
+def _beside_the_paper(rows, line, paper_line) -> list[str]:
+    """Table lines per sigma, largest first: ``paper_line(sigma, figures)`` where the paper gives its final
+    errors, then ``line(row)`` for each row of that sigma."""
+    lines = []
+    for sigma in sorted({r['sigma'] for r in rows}, reverse=True):
+        if sigma in PAPER_ERRORS_DEG:
+            lines.append(paper_line(sigma, _fmt(PAPER_ERRORS_DEG[sigma])))
+        lines.extend(line(r) for r in rows if r['sigma'] == sigma)
+    return lines
+
+
 def markdown_table(rows, settings: StudySettings | None = None) -> str:
     """The comparison table (markdown), with the paper's figures per noise level."""
     settings = settings or StudySettings()
@@ -57,23 +68,18 @@ def markdown_table(rows, settings: StudySettings | None = None) -> str:
             '| per-frame CR bound (deg) | error/bound (median per joint; median of max) | model error on path (px) '
             '| image path deviation (px) |\n'
             '|---|---|---|---|---|---|---|---|---|---|\n')
-    lines = []
-    for sigma in sorted({r['sigma'] for r in rows}, reverse=True):
-        if sigma in PAPER_ERRORS_DEG:
-            lines.append(f'| paper (Ruf & Horaud 1999) | {sigma:g} | 3 | - | {PAPER_ITERATIONS} | '
-                         f'{_fmt(PAPER_ERRORS_DEG[sigma])} | - | - | - | - |')
-        for r in rows:
-            if r['sigma'] != sigma:
-                continue
-            it = f'{r["iterations"]:.0f}' if np.isfinite(r['iterations']) else '-'
-            if r['exploration_frames']:
-                it += f' (+{r["exploration_frames"]} exploring)'
-            model = f'{r["model_error_px"]:.2f}' if np.isfinite(r['model_error_px']) else '-'
-            dev = r['image_path_deviation_px']
-            dev = f'{dev:.1f}' if np.isfinite(dev) else '-'
-            lines.append(f'| {r["method"]} | {sigma:g} | {r["markers"]} | '
-                         f'{100 * r["success_rate"]:.0f}% ({r["runs"]}) | {it} | {_fmt(r["joint_error_deg"], 3)} | '
-                         f'{_fmt(r["bound_deg"])} | {r["ratio_median"]:.2f}; {r["ratio_max"]:.2f} | {model} | {dev} |')
+    def line(r):
+        it = f'{r["iterations"]:.0f}' if np.isfinite(r['iterations']) else '-'
+        if r['exploration_frames']:
+            it += f' (+{r["exploration_frames"]} exploring)'
+        model = f'{r["model_error_px"]:.2f}' if np.isfinite(r['model_error_px']) else '-'
+        dev = r['image_path_deviation_px']
+        dev = f'{dev:.1f}' if np.isfinite(dev) else '-'
+        return (f'| {r["method"]} | {r["sigma"]:g} | {r["markers"]} | {100 * r["success_rate"]:.0f}% ({r["runs"]}) | '
+                f'{it} | {_fmt(r["joint_error_deg"], 3)} | {_fmt(r["bound_deg"])} | '
+                f'{r["ratio_median"]:.2f}; {r["ratio_max"]:.2f} | {model} | {dev} |')
+    lines = _beside_the_paper(rows, line, lambda sigma, paper: f'| paper (Ruf & Horaud 1999) | {sigma:g} | 3 | - | '
+                                                               f'{PAPER_ITERATIONS} | {paper} | - | - | - | - |')
     notes = (f'\nSuccess = converged (max image error below {settings.tolerance_sigma:g} sigma sqrt(1 + 1/'
              f'{settings.goal_frames}) for {settings.settle_frames} frames) with every joint within '
              f'{settings.success_ratio:g} per-frame CR bounds of the goal. A correct servo ends with a joint '
@@ -246,15 +252,10 @@ def dq20_table(rows) -> str:
     """:func:`dq20_rows` beside the paper's final errors (its 20 iterations, 3 markers)."""
     head = ('| scene | task | method | sigma (px) | markers | runs | median |dq| after 20 iterations (deg) |\n'
             '|---|---|---|---|---|---|---|\n')
-    lines = []
-    for sigma in sorted({r['sigma'] for r in rows}, reverse=True):
-        if sigma in PAPER_ERRORS_DEG:
-            lines.append(f'| paper (Ruf & Horaud 1999) | its own | its own | {sigma:g} | 3 | 1 | '
-                         f'{_fmt(PAPER_ERRORS_DEG[sigma])} |')
-        for r in rows:
-            if r['sigma'] == sigma:
-                lines.append(f'| {r["scene"]} | {r["task"]} | {r["method"]} | {sigma:g} | {r["markers"]} | {r["runs"]} '
-                             f'| {_fmt(r["dq20_deg"], 4)} |')
+    lines = _beside_the_paper(
+        rows, lambda r: (f'| {r["scene"]} | {r["task"]} | {r["method"]} | {r["sigma"]:g} | {r["markers"]} | '
+                         f'{r["runs"]} | {_fmt(r["dq20_deg"], 4)} |'),
+        lambda sigma, paper: f'| paper (Ruf & Horaud 1999) | its own | its own | {sigma:g} | 3 | 1 | {paper} |')
     return head + '\n'.join(lines) + '\n'
 
 
