@@ -80,12 +80,13 @@ def acquisition_part(args) -> str:
     with StereoArmWorld(scene, render=False) as world:
         task = StudyTask.named(world, 'bent_paper')
     parts = []
-    for gain in args.acq_gains:
-        settings = StudySettings(gain=gain)
-        cases = [Case(scene, task, sigma, m, seed, 'acquisition', ('calibrated', 'projective-paper',
-                                                                    'projective-multi'), settings)
-                 for sigma in (0.5, 0.1) for m in (3, 7) for seed in range(args.seeds)]
-        results = run_cases(cases, jobs=args.jobs)
+    methods = ('calibrated', 'projective-paper', 'projective-multi')
+    cases = [Case(scene, task, sigma, m, seed, 'acquisition', methods, StudySettings(gain=gain))
+             for gain in args.acq_gains for sigma in (0.5, 0.1) for m in (3, 7) for seed in range(args.seeds)]
+    everything = run_cases(cases, jobs=args.jobs)         # the gains share the learned models
+    per_gain = len(everything) // len(args.acq_gains)
+    for k, gain in enumerate(args.acq_gains):
+        results = everything[k * per_gain:(k + 1) * per_gain]
         it = sorted(r.iterations for r in results if r.converged)
         parts.append(f'### Noise in the acquisition only, `bent_paper`, gain {gain:g}/s ({gain * 0.05:g} per '
                      f'frame), {args.seeds} seeds\n\nMedian iterations to converge (0.05 px): '

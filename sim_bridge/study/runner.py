@@ -225,11 +225,12 @@ def execute(fn, calls, submit=None, as_completed=None, progress=None, weigh=None
 
 
 def model_keys(cases) -> list:
-    """The (scene, protocol, sigma, seed, settings) of every model the cases need, in first-use order."""
+    """The (scene, protocol, sigma, seed, zero task) of every model the cases need, in first-use order (a
+    model depends on nothing else: cases that differ in gain or noise mode share it)."""
     keys: dict = {}
     for c in cases:
         for p in c.protocols():
-            keys.setdefault((c.scene, p, c.sigma, c.seed, c.settings), None)
+            keys.setdefault((c.scene, p, c.sigma, c.seed, c.settings.zero_task), None)
     return list(keys)
 
 
@@ -248,15 +249,16 @@ def run_cases(cases, jobs: int | None = None, scheduler: str | None = None, prog
     keys = model_keys(cases)
     with _executor(jobs, scheduler) as (submit, completed):
         bar = Progress(len(keys), 'calibrations', stream) if progress and keys else None
-        learned = execute(learn_job, keys, submit, completed, bar,
+        calls = [(scene, p, sigma, seed, StudySettings(zero_task=zero)) for scene, p, sigma, seed, zero in keys]
+        learned = execute(learn_job, calls, submit, completed, bar,
                           weigh=lambda result: (1, int(result[0] is None)))
         if bar is not None:
             bar.close()
         models = dict(zip(keys, learned))
         calls = []
         for c in cases:
-            mine = {(p, c.sigma, c.seed, c.settings.zero_task): models[(c.scene, p, c.sigma, c.seed, c.settings)]
-                    for p in c.protocols()}
+            zero = c.settings.zero_task
+            mine = {(p, c.sigma, c.seed, zero): models[(c.scene, p, c.sigma, c.seed, zero)] for p in c.protocols()}
             calls.append((c, mine))
         total = sum(len(c.methods) for c in cases)
         bar = Progress(total, 'runs', stream) if progress and cases else None

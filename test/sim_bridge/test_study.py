@@ -231,3 +231,15 @@ def test_a_missing_dask_is_said_clearly(monkeypatch, tmp_path, capsys):
                    '--out', str(tmp_path / 'r'), '--quiet'])
     assert rc == 2 and 'dask.distributed, which is not installed' in capsys.readouterr().err
     assert not (tmp_path / 'r').exists()                                  # refused before anything is done
+
+
+def test_cases_share_the_models_they_can():
+    """A model depends on (scene, protocol, sigma, seed, zero task) only: not on the gain, task or noise mode."""
+    from sim_bridge.study.runner import model_keys
+    task = StudyTask('t', 'named', (0.0,) * 6, (0.1,) * 6)
+    methods = ('calibrated', 'projective-paper', 'projective-multi')
+    cases = [Case('s', task, 0.5, m, 0, noise, methods, StudySettings(gain=g))
+             for g in (4.0, 10.0) for noise in ('loop', 'acquisition') for m in (3, 7)]
+    assert model_keys(cases) == [('s', 'paper', 0.5, 0, None), ('s', 'multi', 0.5, 0, None)]
+    other = Case('s', task, 0.5, 3, 1, 'loop', methods, StudySettings(zero_task='home'))
+    assert model_keys(cases + [other])[2:] == [('s', 'paper', 0.5, 1, 'home'), ('s', 'multi', 0.5, 1, 'home')]
