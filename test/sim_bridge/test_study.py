@@ -27,6 +27,7 @@ from sim_bridge.study import (
     summarize,
     write_report,
 )
+from sim_bridge.study.report import dq20_rows, dq20_table, success_rows, success_table
 from sim_bridge.world import StereoArmWorld
 
 
@@ -243,3 +244,35 @@ def test_cases_share_the_models_they_can():
     assert model_keys(cases) == [('s', 'paper', 0.5, 0, None), ('s', 'multi', 0.5, 0, None)]
     other = Case('s', task, 0.5, 3, 1, 'loop', methods, StudySettings(zero_task='home'))
     assert model_keys(cases + [other])[2:] == [('s', 'paper', 0.5, 1, 'home'), ('s', 'multi', 0.5, 1, 'home')]
+
+
+def _run(method, seed, dq20, noise='acquisition', success=True, scene='s', family='random'):
+    return RunResult(method=method, task='t', sigma=0.5, markers=3, seed=seed, state='converged', converged=True,
+                     success=success, iterations=20 + seed, exploration_frames=0, q_start_deg=[0.0] * 6,
+                     q_goal_deg=[1.0] * 6, q_final_deg=[1.0] * 6, joint_error_deg=[0.1 * (seed + 1)] * 6,
+                     bound_deg=[0.1] * 6, scene=scene, noise=noise, task_family=family, dq20_deg=dq20)
+
+
+def test_tables_of_the_study_at_scale():
+    runs = [_run('projective-multi', k, [k * 0.01] * 6) for k in range(3)]
+    runs += [_run('calibrated', 0, [0.5] * 6, noise='loop', success=False)]        # not an acquisition run
+    rows = dq20_rows(runs)
+    assert len(rows) == 1 and rows[0]['runs'] == 3 and rows[0]['dq20_deg'] == pytest.approx([0.01] * 6)
+    table = dq20_table(rows)
+    assert table.splitlines()[2] == '| paper (Ruf & Horaud 1999) | its own | its own | 0.5 | 3 | 1 | ' \
+        '0.04, 0.15, 0.23, 0.31, 0.10, 1.50 |'
+    assert '| s | t | projective-multi | 0.5 | 3 | 3 | 0.0100, 0.0100' in table
+    by_scene = success_rows(runs, by=('scene',))
+    assert [(r['noise'], r['method'], r['runs'], r['success_rate']) for r in by_scene] == [
+        ('acquisition', 'projective-multi', 3, 1.0), ('loop', 'calibrated', 1, 0.0)]
+    assert by_scene[0]['ratio_max_median'] == pytest.approx(2.0) and by_scene[0]['iterations'] == 21
+    assert '| s | acquisition | projective-multi | 0.5 | 3 | 100.0% | 100.0% | 21 | 2.00; 2.80 |' in \
+        success_table(by_scene, by=('scene',))
+
+
+def test_progress_bar_on_a_terminal():
+    out = io.StringIO()
+    p = Progress(3, 'runs', out, bar=True)
+    p.update(2, failures=1)
+    p.close()
+    assert '2/3' in out.getvalue() and 'failures 1' in out.getvalue()
