@@ -3,7 +3,7 @@
 Usage: python benchmarks/bench_reproduce.py [--seeds N] [--tasks bent_paper bent_depth]
 Writes the 'reproduce' section of BENCHMARKS.md: per task, method, noise level and number of servo
 markers, the median final joint error per joint against the per-frame Cramer-Rao bound, the median
-iterations to converge and the success rate (sim_bridge/study.py). The same table (with decay
+iterations to converge and the success rate (sim_bridge/study/). The same table (with decay
 plots) comes from ``projective-servo reproduce``.
 """
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The study at scale: random tasks on every shipped scene, the paper's noise protocol, workers and wall time.
 
-Usage: python benchmarks/bench_study.py [--random 200] [--seeds 5] [--ratio-random 4] [--skip-default]
+Usage: python benchmarks/bench_study.py [--random 200] [--seeds 5] [--ratio-random 4] [--skip random acquisition ratio default]
 
 Writes the 'study' section of BENCHMARKS.md, part by part (a part that finishes is kept if a later one is
 cut short):
