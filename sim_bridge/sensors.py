@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from projective_servo.errors import InputError
+from projective_servo.settings import setting
 
 __all__ = ['LEFT', 'RIGHT', 'Capture', 'SensorSchedule', 'SensorTiming', 'Tick']
 
@@ -42,13 +43,19 @@ _STREAM = 14  # the sensor draws' stream of the seed (the ideal-features noise u
 
 @dataclass(frozen=True)
 class SensorTiming:
-    """How the emulated encoders and cameras publish (see the module docstring)."""
+    """How the emulated encoders and cameras publish (see the module docstring); the simulator
+    node's parameters of the same names (each declared here once, :mod:`projective_servo.settings`)."""
 
-    joint_state_rate: float = 100.0   # Hz, joint states (like a joint_state_broadcaster)
-    image_latency: float = 0.0        # s from exposure to publication
-    right_stamp_offset: float = 0.0   # s, right exposure after the left one (negative: before)
-    stamp_jitter: float = 0.0         # s, half-width of the uniform jitter of the right exposure
-    drop_rate: float = 0.0            # probability that a camera's frame is lost, per camera
+    joint_state_rate: float = setting(100.0, 'joint states per simulated second (like a joint_state_broadcaster); '
+                                      'physics_rate must be a multiple of it', range=(0.1, 100000.0), read_only=True)
+    image_latency: float = setting(0.0, "s from an image's exposure (its stamp) to its publication",
+                                   range=(0.0, 10.0), read_only=True)
+    right_stamp_offset: float = setting(0.0, "s from the left camera's exposure of a frame to the right one's "
+                                        '(negative: before)', range=(-1.0, 1.0), read_only=True)
+    stamp_jitter: float = setting(0.0, "s, half-width of the uniform jitter of the right camera's exposure (and "
+                                  'stamp)', range=(0.0, 1.0), read_only=True)
+    drop_rate: float = setting(0.0, 'probability that a camera frame is lost, per camera and frame (< 1)',
+                               range=(0.0, 1.0), read_only=True)
 
     def check(self, physics_rate: float, camera_rate: float) -> None:
         """InputError naming the setting unless these timings fit a world of these rates."""

@@ -1,15 +1,23 @@
 """The simulator node ``stereo_arm_sim`` (executable ``sim_node``): the world of :mod:`sim_bridge.world` on ROS.
 
-Publishes, once per camera frame (``camera_rate`` Hz of simulated time), all with the frame's stamp:
+It emulates real encoders and cameras (:mod:`sim_bridge.sensors` says exactly how):
 
-* ``/clock`` (rosgraph_msgs/Clock) — the simulated time (other nodes run with ``use_sim_time``);
-* ``/joint_states`` (sensor_msgs/JointState) — positions and velocities by joint name;
+* ``/clock`` (rosgraph_msgs/Clock) — the simulated time, at every instant anything is published
+  (other nodes run with ``use_sim_time``);
+* ``/joint_states`` (sensor_msgs/JointState) — positions and velocities by joint name, every
+  ``1 / joint_state_rate`` simulated seconds (default 100 Hz, like a joint_state_broadcaster),
+  independent of the camera rate;
 * ``/stereo/left/image_raw``, ``/stereo/right/image_raw`` (sensor_msgs/Image, rgb8; frames
   ``stereo_left``/``stereo_right``) when ``publish_images`` and someone subscribes to either
-  (no subscriber: nothing is rendered);
+  (no subscriber: nothing is rendered). Frame k is exposed at ``k / camera_rate`` (the right camera
+  ``right_stamp_offset`` +- ``stamp_jitter`` later, each image showing the world at its own
+  exposure), stamped with its exposure instant, published ``image_latency`` later; each camera
+  loses a frame with probability ``drop_rate``. With the defaults both images of a frame share one
+  stamp and are published at it;
 * ``/stereo/features`` (the tracker's PointCloud2 layout) in ``mode: ideal_features``: analytic
-  projections plus N(0, ``pixel_noise_sigma``^2) noise (seeded by ``seed``), NaN outside the images;
-* evaluation only (``publish_ground_truth``): ``/ground_truth/left/camera_info``,
+  projections plus N(0, ``pixel_noise_sigma``^2) noise (seeded by ``seed``), NaN outside the images,
+  at the left exposure, published ``image_latency`` later (no skew, no drops);
+* evaluation only (``publish_ground_truth``), at each left exposure: ``/ground_truth/left/camera_info``,
   ``/ground_truth/right/camera_info``, ``/ground_truth/markers``, ``/ground_truth/features``
   (see :mod:`sim_bridge.messages`).
 
@@ -19,24 +27,25 @@ of the ``joints`` parameter, held until the next command) and
 zero header stamp means "now", an empty point list stops the robot). A command of the wrong length,
 with NaN/inf, or naming unknown joints is rejected with a logged error and changes nothing; values
 past the limits are clamped (logged at most once per second). Commands take effect at the next
-frame boundary.
+tick (joint state, exposure or publication instant).
 
-Time. Each frame advances the world by ``1 / camera_rate`` simulated seconds in fixed physics steps
-(``physics_rate``). With ``real_time_factor`` r > 0 frames are paced at ``r`` simulated seconds per
-wall second (slower if rendering cannot keep up); with 0 they run as fast as possible. Both
+Time. The world advances in fixed physics steps (``physics_rate``) from one tick to the next. With
+``real_time_factor`` r > 0 ticks are paced at ``r`` simulated seconds per wall second (slower if
+rendering cannot keep up); with 0 frames run as fast as possible. Both
 ``real_time_factor`` and ``sync_timeout`` may be changed while running (``ros2 param set``).
 
 Synchronous mode (``synchronous: true``) — the handshake: the first frame is published once every
 sync topic has a publisher and the frame topic (``/stereo/features`` in ideal-features mode, else
-the left image) has a subscriber, plus 0.5 s of discovery. After publishing frame k (stamp t_k) the
+the left image) has a subscriber, plus 0.5 s of discovery. After publishing frame k (stamp t_k; with
+``image_latency`` at t_k + latency, the joint states up to then published before it) the
 simulator waits until it has received, on EVERY topic of ``sync_topics``, at least one message
 published after frame k (a message with a header and a non-zero stamp earlier than t_k is stale and
 ignored), or until ``sync_timeout`` wall seconds passed (counted in ``sync_timeouts`` and logged);
 only then does it advance to frame k + 1 (with ``real_time_factor`` 0 at once, from the callback of
-the last answer; the timer then only watches the timeout, at a tenth of it). Since commands are
-applied at frame boundaries, a run whose consumers answer every frame in time is identical on a
-loaded and an idle machine. Topic types: the two command topics and ``/stereo/features`` are known;
-any other entry is written ``topic:package/msg/Type``.
+the last answer; the timer then only watches the timeout, at a tenth of it). Since the world stands
+still while it waits, a run whose consumers answer every frame in time is identical on a loaded and
+an idle machine (``drop_rate`` must then be 0: a lost frame gets no answer). Topic types: the two
+command topics and ``/stereo/features`` are known; any other entry is written ``topic:package/msg/Type``.
 """
 from __future__ import annotations
 
@@ -67,6 +76,7 @@ from projective_servo.settings import setting
 
 from .messages import camera_info_msg, markers_to_msg
 from .scene import load_scene
+from .sensors import LEFT, RIGHT, SensorSchedule, SensorTiming
 from .world import StereoArmWorld
 
 __all__ = ['CONFIG_OVERRIDES', 'NODE_NAME', 'SETTINGS', 'TRAJECTORY_TOPIC', 'VELOCITY_TOPIC', 'SimSettings',
@@ -77,6 +87,7 @@ VELOCITY_TOPIC = topics.VELOCITY_COMMANDS
 TRAJECTORY_TOPIC = topics.TRAJECTORY
 FEATURES_TOPIC = topics.FEATURES
 MODES = ('images', 'ideal_features')
+_FRAME_IDS = {LEFT: 'stereo_left', RIGHT: 'stereo_right'}
 _KNOWN_TYPES = {VELOCITY_TOPIC: Float64MultiArray, TRAJECTORY_TOPIC: JointTrajectory, FEATURES_TOPIC: PointCloud2}
 
 
@@ -104,7 +115,8 @@ class SimSettings:
     mode: str = setting('images', "'images' (rendered stereo pairs) or 'ideal_features' (also publish analytic "
                         'features on /stereo/features)')
     pixel_noise_sigma: float = setting(0.0, 'ideal_features: Gaussian pixel noise sigma (px)', range=(0.0, 50.0))
-    seed: int = setting(0, 'seed of the ideal-features noise', range=(0, 2 ** 31 - 1), read_only=True)
+    seed: int = setting(0, 'seed of the random draws: ideal-features noise, frame drops, stamp jitter',
+                        range=(0, 2 ** 31 - 1), read_only=True)
     camera_rate: float = setting(20.0, 'frames per simulated second', range=(0.1, 1000.0), read_only=True)
     physics_rate: float = setting(400.0, 'physics steps per simulated second (a multiple of camera_rate)',
                                   range=(1.0, 100000.0), read_only=True)
@@ -131,8 +143,9 @@ class SimSettings:
             raise InputError(f'mode must be one of {MODES}, got {self.mode!r}')
 
 
-#: the settings classes the node's parameters are declared from
-SETTINGS = (SimSettings,)
+#: the settings classes the node's parameters are declared from (SensorTiming: when the emulated
+#: encoders and cameras publish, sim_bridge/sensors.py)
+SETTINGS = (SimSettings, SensorTiming)
 #: values of config/sim_node.yaml that differ from the declared defaults on purpose (none)
 CONFIG_OVERRIDES: dict = {}
 
@@ -159,6 +172,18 @@ class StereoArmSimNode(Node):
         self.command_joints = joints
         self._command_index = np.array([self.world.joint_names.index(j) for j in joints], dtype=int)
         self._rng = np.random.default_rng(settings.seed)
+        timing = self.parameters.get(SensorTiming)
+        try:
+            if settings.synchronous and timing.drop_rate > 0:
+                raise InputError('drop_rate must be 0 in synchronous mode (a lost frame gets no answer)')
+            self._schedule = SensorSchedule(timing, self.world.physics_rate, self.world.steps_per_frame,
+                                            settings.seed, self.world.control.steps)
+        except InputError:
+            self.world.close()
+            raise
+        self._tick_period = min(self.world.frame_period, 1.0 / timing.joint_state_rate)
+        self._outbox: dict = {}     # (camera or 'features', frame) -> message waiting for its release
+        self._published: dict = {}  # frame -> number of its images published
         self.frames_published = 0
         self.pairs_published = 0
         self.sync_timeouts = 0
@@ -214,17 +239,18 @@ class StereoArmSimNode(Node):
     def _make_timer(self, rtf: float, sync_timeout: float | None = None):
         """(Re)create the frame timer for real-time factor ``rtf``.
 
-        Its period: with rtf > 0, a fifth of the paced frame interval (2-10 ms); with rtf = 0 and
-        free-running, 2 ms (one frame per tick: as fast as possible); with rtf = 0 in synchronous
-        mode the answers themselves release the frames (:meth:`_sync_received`), so the timer only
-        starts the run and enforces ``sync_timeout``: a tenth of it, 2-50 ms (no idle 2 ms polling).
+        Its period: with rtf > 0, half the paced interval between ticks (joint states or frames),
+        2-10 ms, each callback running the ticks that are due up to one exposure (commands are taken
+        in between); with rtf = 0 and free-running, 2 ms (one frame per callback: as fast as
+        possible); with rtf = 0 in synchronous mode the answers
+        themselves release the frames (:meth:`_sync_received`), so the timer only starts the run and
+        enforces ``sync_timeout``: a tenth of it, 2-50 ms (no idle 2 ms polling).
         """
         if self._timer is not None:
             self.destroy_timer(self._timer)
-        period = self.world.frame_period
         self._rtf = float(rtf)
         if self._rtf > 0:
-            check = max(0.002, min(0.01, period / self._rtf / 5))
+            check = max(0.002, min(0.01, self._tick_period / self._rtf / 2))
         elif self.synchronous:
             if sync_timeout is None:
                 sync_timeout = self.settings.sync_timeout
@@ -312,54 +338,93 @@ class StereoArmSimNode(Node):
                                       f'{self.settings.sync_timeout} s; advancing '
                                       f'({self.sync_timeouts} timeouts)', throttle_duration_sec=5.0)
             self._awaiting = set()
-        if self._rtf > 0 and now < self._next_due:
+        if self._rtf <= 0:
+            self.advance()
             return
-        self.advance()
+        for _ in range(100):  # the ticks that are due, but at most one exposure (rendering) per callback,
+            if self._awaiting or now < self._next_due:  # so that commands are taken in between
+                return
+            if self._tick().captures:
+                return
+            now = time.monotonic()
 
     def advance(self):
-        """Step the world by one frame and publish it (also usable directly by tests)."""
-        now = time.monotonic()
+        """Run the world to the next frame's publication, publishing all that falls due on the way.
+
+        Also usable directly by tests: one call, one frame (with the joint states before it).
+        """
+        while not self._tick().frames_done:
+            pass
+
+    def _tick(self):
+        """Step the world to the schedule's next tick and publish what is due then; that Tick."""
+        world, tick = self.world, self._schedule.next_tick()
+        world.step((tick.step - world.control.steps) / world.physics_rate)
+        stamp = sec_to_stamp(world.time)
+        self._pub_clock.publish(Clock(clock=stamp))
+        if tick.joint_state:
+            js = JointState()
+            js.header = Header(stamp=stamp, frame_id='')
+            js.name = list(world.joint_names)
+            js.position = world.joint_positions().tolist()
+            js.velocity = world.joint_velocities().tolist()
+            self._pub_joints.publish(js)
+        if tick.captures:
+            self._expose(tick.captures, stamp)
+        for capture in tick.releases:
+            self._release(capture)
+        for frame in tick.frames_done:
+            self.frames_published += 1
+            self.pairs_published += self._published.pop(frame, 0) == 2
+            self._frame_stamp = frame * world.frame_period
         if self._rtf > 0:
-            self._next_due = max(self._next_due + self.world.frame_period / self._rtf, now - 0.5)
-        self.world.step()
-        self.publish_frame()
-        if self.synchronous:
+            self._next_due = max(self._next_due + (self._schedule.upcoming() - tick.step)
+                                 / world.physics_rate / self._rtf, time.monotonic() - 0.5)
+        if tick.frames_done and self.synchronous:
             self._awaiting = set(self._sync_topics)
             self._await_deadline = time.monotonic() + self.settings.sync_timeout
+        return tick
 
-    def publish_frame(self):
-        """Publish the current state as one frame (clock, joint states, images/features, ground truth)."""
-        world = self.world
-        t = world.time
-        self._frame_stamp = t
-        stamp = sec_to_stamp(t)
-        self._pub_clock.publish(Clock(clock=stamp))
-        js = JointState()
-        js.header = Header(stamp=stamp, frame_id='')
-        js.name = list(world.joint_names)
-        js.position = world.joint_positions().tolist()
-        js.velocity = world.joint_velocities().tolist()
-        self._pub_joints.publish(js)
-        if self.settings.publish_ground_truth:
-            for pub, cam in zip(self._pub_info, world.cameras):
-                pub.publish(camera_info_msg(cam, stamp))
-            self._pub_markers.publish(markers_to_msg(world.marker_ids, world.marker_positions(), stamp))
-            left, right = world.true_projections()
-            self._pub_true.publish(features_to_msg(StereoFeatures(t, world.marker_ids, left, right), stamp=stamp))
+    def _expose(self, captures, stamp):
+        """The cameras of ``captures`` expose now: ground truth, ideal features, images into the outbox."""
+        world, t = self.world, self.world.time
+        left = next((c for c in captures if c.camera == LEFT), None)
+        if left is not None:  # the frame instant: ground truth and ideal features are at the left's time
+            if self.settings.publish_ground_truth:
+                for pub, cam in zip(self._pub_info, world.cameras):
+                    pub.publish(camera_info_msg(cam, stamp))
+                self._pub_markers.publish(markers_to_msg(world.marker_ids, world.marker_positions(), stamp))
+                true_left, true_right = world.true_projections()
+                self._pub_true.publish(features_to_msg(StereoFeatures(t, world.marker_ids, true_left, true_right),
+                                                       stamp=stamp))
+            if self.settings.mode == 'ideal_features':
+                features = world.ideal_features(self.settings.pixel_noise_sigma, self._rng)
+                self._outbox[('features', left.frame)] = features_to_msg(features, stamp=stamp)
         wanted = self._pub_left.get_subscription_count() + self._pub_right.get_subscription_count()
-        if self.settings.publish_images and wanted:  # nobody listening: no rendering
-            try:
-                left, right = world.render()
-            except Exception as exc:  # noqa: BLE001 - a failed render must not stop the clock
-                self.get_logger().error(f'rendering failed at t = {t:.3f} s: {exc!r}', throttle_duration_sec=5.0)
+        shown = [c for c in captures if not c.dropped]
+        if not (self.settings.publish_images and wanted and shown):
+            return  # nobody listening (or the frames are lost): no rendering
+        try:
+            if len(shown) == 2:
+                images = dict(zip((LEFT, RIGHT), world.render()))
             else:
-                self._pub_left.publish(image_to_msg(left, stamp, 'stereo_left'))
-                self._pub_right.publish(image_to_msg(right, stamp, 'stereo_right'))
-                self.pairs_published += 1
-        if self.settings.mode == 'ideal_features':
-            features = world.ideal_features(self.settings.pixel_noise_sigma, self._rng)
-            self._pub_features.publish(features_to_msg(features, stamp=stamp))
-        self.frames_published += 1
+                images = {shown[0].camera: world.render_camera(shown[0].camera)}
+        except Exception as exc:  # noqa: BLE001 - a failed render must not stop the clock
+            self.get_logger().error(f'rendering failed at t = {t:.3f} s: {exc!r}', throttle_duration_sec=5.0)
+            return
+        for c in shown:
+            self._outbox[(c.camera, c.frame)] = image_to_msg(images[c.camera], stamp, _FRAME_IDS[c.camera])
+
+    def _release(self, capture):
+        """Publish what ``capture`` left in the outbox: its image, and for the left camera ideal features."""
+        image = self._outbox.pop((capture.camera, capture.frame), None)
+        if image is not None:
+            (self._pub_left if capture.camera == LEFT else self._pub_right).publish(image)
+            self._published[capture.frame] = self._published.get(capture.frame, 0) + 1
+        if capture.camera == LEFT:
+            features = self._outbox.pop(('features', capture.frame), None)
+            if features is not None:
+                self._pub_features.publish(features)
 
     def destroy_node(self):
         self.world.close()

@@ -32,6 +32,12 @@ def add_arguments(parser):
     parser.add_argument('--no-record', action='store_true', help='do not record a bag')
     parser.add_argument('--no-analyze', action='store_true', help='do not analyse the bag afterwards')
     parser.add_argument('--servo-timeout', type=positive_float, default=120.0, help='seconds allowed for servoing')
+    parser.add_argument('--image-latency', type=nonnegative_float, default=0.0,
+                        help="seconds from an image's exposure (its stamp) to its publication, as a camera driver has")
+    parser.add_argument('--stamp-jitter', type=nonnegative_float, default=0.0,
+                        help="half-width (s) of the uniform jitter of the right camera's exposure and stamp")
+    parser.add_argument('--drop-rate', type=nonnegative_float, default=0.0,
+                        help='probability that a camera frame is lost, per camera (< 1)')
     parser.add_argument('--input-timeout', type=positive_float, default=0.5,
                         help="the servo's staleness timeout on features and joint states (s, > 0)")
 
@@ -47,6 +53,19 @@ def _task(scene_path, task_name):
             raise SystemExit(f'scene {scene_path or "scene_puma.yaml"} defines no task')
         start, goal = world.task(name)
         return list(world.joint_names), start, goal, name
+
+
+def _tracker_detector(scene_path) -> dict:
+    """The tracker's detector parameters for the scene: none for coloured spheres, the tag mode for tags."""
+    from sim_bridge.scene import load_scene
+    scene = load_scene(scene_path)
+    if not scene.tags:
+        return {}
+    families = sorted({t.family for t in scene.tags})
+    if scene.markers or len(families) > 1:
+        raise SystemExit(f'scene {scene_path}: the tracker follows one kind of target: spheres, or tags of one '
+                         f'family (this scene has {len(scene.markers)} spheres and tags of {families})')
+    return {'detector': 'tags', 'tag_family': families[0], 'tag_ids': [t.id for t in scene.tags]}
 
 
 class _Watchdog:
@@ -100,8 +119,31 @@ def _drive(launcher, q_start, q_goal, joints, servo_timeout):
         raise
 
 
+def node_specs(args, out: Path, joints, task: str) -> list:
+    """The nodes the demo starts, in order (the recorder first, when recording), with their parameters."""
+    from ..launching import NodeSpec
+    sim_params = {'mode': 'ideal_features' if args.ideal_features else 'images',
+                  'pixel_noise_sigma': float(args.noise) if args.ideal_features else 0.0,
+                  'start_task': task, 'image_latency': float(args.image_latency),
+                  'stamp_jitter': float(args.stamp_jitter), 'drop_rate': float(args.drop_rate)}
+    if args.scene:
+        sim_params['scene'] = str(Path(args.scene).resolve())
+    sim_time = {'use_sim_time': True}  # the nodes that process the simulator's data run on its /clock
+    specs = [] if args.no_record else [NodeSpec('recorder_node', {'output': str(out / 'bag')})]  # wall-clock log
+    specs.append(NodeSpec('sim_node', sim_params))
+    if not args.ideal_features:
+        specs.append(NodeSpec('tracker_node', {'pixel_noise_sigma': float(args.noise),
+                                               **_tracker_detector(args.scene), **sim_time}))
+    specs.append(NodeSpec('calibrator_node', {'model_path': str(out / 'MODEL.yaml'), 'joints': joints, **sim_time}))
+    # five nodes share two cores here: allow three frame periods (20 Hz) of input silence before the
+    # staleness halt instead of the servo's default 0.1 s, which a busy machine exceeds now and then
+    specs.append(NodeSpec('servo_node', {'joints': joints, 'input_timeout': args.input_timeout,
+                                         **sim_time}))     # input ages on the simulator's clock
+    return specs
+
+
 def run(args) -> int:
-    from ..launching import Launcher, NodeSpec
+    from ..launching import Launcher
     from ..resources import config_file
 
     out = output_folder((args.out or Path('runs') / time.strftime('demo-%Y%m%d-%H%M%S')).resolve(), '--out')
@@ -113,23 +155,11 @@ def run(args) -> int:
     os.environ.setdefault('ROS_LOG_DIR', str(out / 'ros_log'))
     print(f'demo: task {task!r}, joints {joints}; run folder {out}')
 
-    sim_params = {'mode': 'ideal_features' if args.ideal_features else 'images',
-                  'pixel_noise_sigma': float(args.noise) if args.ideal_features else 0.0,
-                  'start_task': task}
-    if args.scene:
-        sim_params['scene'] = str(Path(args.scene).resolve())
     with Launcher(out / 'logs', env) as launcher:
-        if not args.no_record:
-            launcher.start(NodeSpec('recorder_node', {'output': str(out / 'bag')}))
-            time.sleep(1.0)
-        launcher.start(NodeSpec('sim_node', sim_params))
-        if not args.ideal_features:
-            launcher.start(NodeSpec('tracker_node', {'pixel_noise_sigma': float(args.noise)}))
-        launcher.start(NodeSpec('calibrator_node', {'model_path': str(out / 'MODEL.yaml'), 'joints': joints}))
-        # five nodes share two cores here: allow three frame periods (20 Hz) of input silence before the
-        # staleness halt instead of the servo's default 0.1 s, which a busy machine exceeds now and then
-        launcher.start(NodeSpec('servo_node', {'joints': joints, 'input_timeout': args.input_timeout,
-                                               'use_sim_time': True}))     # input ages on the simulator's clock
+        for spec in node_specs(args, out, joints, task):
+            launcher.start(spec)
+            if spec.executable == 'recorder_node':
+                time.sleep(1.0)
         outcome = _drive(launcher, q_start, q_goal, joints, args.servo_timeout)
     summary = {'task': task, 'joints': joints, 'q_start': list(map(float, q_start)), **outcome.__dict__,
                'joint_error_deg': outcome.joint_error_deg}

@@ -55,7 +55,9 @@ class Probe(Node):
                                 ('markers', PointCloud2, '/ground_truth/markers'),
                                 ('truth', PointCloud2, '/ground_truth/features'),
                                 ('info', CameraInfo, '/ground_truth/left/camera_info')):
-            self.create_subscription(typ, topic, lambda m, k=key: self.got[k].append(m), 10)
+            # deep queues: in one executor with a free-running simulator (five joint states a frame), a
+            # subscription takes one message per wait while the simulator's timer is always ready
+            self.create_subscription(typ, topic, lambda m, k=key: self.got[k].append(m), 100)
         self.velocity = self.create_publisher(Float64MultiArray, VELOCITY_TOPIC, 10)
         self.trajectory = self.create_publisher(JointTrajectory, TRAJECTORY_TOPIC, 10)
 
@@ -116,11 +118,12 @@ def test_frames_arrive_with_one_stamp(ros_context):
     ex.add_node(probe)
     try:
         got = probe.got
-        assert spin_until(ex, lambda: all(len(got[k]) >= 3 for k in got), 20), {k: len(v) for k, v in got.items()}
+        assert spin_until(ex, lambda: all(len(got[k]) >= 3 for k in got) and len(got['joints']) >= 15, 20), \
+            {k: len(v) for k, v in got.items()}
         # pair by stamp: left, right, features, joints of one frame share it
         stamps = {k: {stamp_to_sec(m.header.stamp) for m in got[k]} for k in ('left', 'right', 'features', 'joints')}
         common = set.intersection(*stamps.values())
-        assert common
+        assert common, {k: sorted(v) for k, v in stamps.items()}
         t = max(common)
         left = next(m for m in got['left'] if stamp_to_sec(m.header.stamp) == t)
         assert left.encoding == 'rgb8' and (left.width, left.height) == (768, 576)
@@ -138,7 +141,7 @@ def test_frames_arrive_with_one_stamp(ros_context):
         assert np.allclose(h[:, :2] / h[:, 2:], truth.left, atol=1e-6)
         assert sim.pairs_published >= 3
         clocks = [stamp_to_sec(c.clock) for c in got['clock']]
-        assert np.allclose(np.diff(clocks), 0.05)
+        assert np.allclose(np.diff(clocks), 0.01)  # a tick per joint state (100 Hz), frames on every fifth
     finally:
         ex.shutdown()
         probe.destroy_node()
@@ -315,3 +318,134 @@ def test_console_script_entry_point():
     setup = (Path(__file__).resolve().parents[2] / 'setup.py').read_text()
     assert re.search(r"'sim_node = sim_bridge\.sim_node:main'", setup)
     assert callable(sim_node.main)
+
+
+def _stepped(context, *overrides):
+    """A simulator stepped by hand (``advance()``) and a probe spun on its own, both matched."""
+    sim = _sim(context, Parameter('publish_ground_truth', value=False), *overrides)
+    probe = Probe(context)
+    ex = SingleThreadedExecutor(context=context)
+    ex.add_node(probe)
+    pubs = (sim._pub_joints, sim._pub_left, sim._pub_right, sim._pub_clock, sim._pub_features)
+    assert spin_until(ex, lambda: all(p.get_subscription_count() > 0 for p in pubs), 10)
+    return sim, probe, ex
+
+
+def _stamps(messages):
+    return np.array([stamp_to_sec(m.header.stamp) for m in messages])
+
+
+def test_joint_states_have_a_rate_of_their_own(ros_context):
+    for rate, camera_rate, frames in ((100.0, 20.0, 4), (50.0, 10.0, 3)):
+        sim, probe, ex = _stepped(ros_context, Parameter('publish_images', value=False),
+                                  Parameter('joint_state_rate', value=rate),
+                                  Parameter('camera_rate', value=camera_rate))
+        try:
+            n = round(frames * rate / camera_rate)
+            for _ in range(frames):
+                sim.advance()
+            got = probe.got
+            assert spin_until(ex, lambda got=got, n=n: len(got['joints']) >= n and len(got['clock']) >= n, 10)
+            stamps = _stamps(got['joints'])
+            assert np.allclose(stamps, np.arange(1, n + 1) / rate)  # on simulated time, every one of them
+            assert sim.world.time == pytest.approx(frames / camera_rate) and sim.frames_published == frames
+            assert [stamp_to_sec(c.clock) for c in got['clock']] == pytest.approx(stamps.tolist())
+        finally:
+            ex.shutdown()
+            probe.destroy_node()
+            sim.destroy_node()
+
+
+@pytest.mark.parametrize('mode', ['images', 'ideal_features'])
+def test_image_latency_publishes_late_with_the_exposure_stamp(ros_context, mode):
+    sim, probe, ex = _stepped(ros_context, Parameter('image_latency', value=0.1), Parameter('mode', value=mode))
+    topic = 'left' if mode == 'images' else 'features'
+    try:
+        got = probe.got
+        for k in range(1, 4):
+            sim.advance()  # returns once frame k is published: at its exposure + 0.1 s
+            assert sim.world.time == pytest.approx(0.05 * k + 0.1)
+            assert spin_until(ex, lambda k=k: len(got[topic]) >= k and len(got['joints']) >= 5 * k + 10, 10)
+            assert stamp_to_sec(got[topic][-1].header.stamp) == pytest.approx(0.05 * k)
+        # the joint states ran ahead of the images: fresher than the newest image by the latency
+        assert stamp_to_sec(got['joints'][-1].header.stamp) - stamp_to_sec(got[topic][-1].header.stamp) == \
+            pytest.approx(0.1)
+        if mode == 'images':
+            assert np.allclose(_stamps(got['right']), _stamps(got['left']))
+    finally:
+        ex.shutdown()
+        probe.destroy_node()
+        sim.destroy_node()
+
+
+def _unsynchronised_run(context, frames, seed):
+    sim, probe, ex = _stepped(context, Parameter('right_stamp_offset', value=0.005),
+                              Parameter('stamp_jitter', value=0.01), Parameter('drop_rate', value=0.25),
+                              Parameter('seed', value=seed))
+    try:
+        sim.world.command_velocity([0.3, -0.2, 0.2, 0.0, 0.0, 0.0])
+        for _ in range(frames):
+            sim.advance()
+        assert sim.frames_published == frames
+        got = probe.got
+        spin_until(ex, lambda: False, 1.0)  # everything published has arrived (reliable, deep queues)
+        return _stamps(got['left']), _stamps(got['right']), sim.pairs_published
+    finally:
+        ex.shutdown()
+        probe.destroy_node()
+        sim.destroy_node()
+
+
+def test_right_camera_skew_jitter_and_drops(ros_context):
+    frames = 40
+    left, right, pairs = _unsynchronised_run(ros_context, frames, seed=3)
+    # left exposures on the frame instants; frames lost at about the rate, per camera
+    k_left = np.round(left / 0.05)
+    assert np.allclose(left, 0.05 * k_left) and set(k_left) <= set(range(1, frames + 1))
+    for stamps in (left, right):
+        assert 0 < frames - len(stamps) <= 0.25 * frames + 4 * np.sqrt(frames * 0.25 * 0.75)
+    # the right exposures: their own frame's instant + 5 ms +- 10 ms (on the 2.5 ms physics step)
+    k_right = np.round(right / 0.05)
+    skew = right - 0.05 * k_right
+    assert np.all(skew >= -0.005 - 1.3e-3) and np.all(skew <= 0.015 + 1.3e-3) and skew.std() > 0.003
+    assert len(set(k_right)) == len(k_right)
+    assert pairs == len(set(k_left) & set(k_right)) < frames
+    # seeded: the same drops and stamps again
+    again = _unsynchronised_run(ros_context, frames, seed=3)
+    assert np.array_equal(again[0], left) and np.array_equal(again[1], right)
+
+
+def test_the_demo_passes_its_camera_options_on(ros_context, tmp_path):
+    import argparse
+
+    from projective_servo.commands import demo
+    parser = argparse.ArgumentParser()
+    demo.add_arguments(parser)
+    args = parser.parse_args(['--image-latency', '0.1', '--stamp-jitter', '0.01', '--drop-rate', '0.05'])
+    specs = {s.executable: s for s in demo.node_specs(args, tmp_path, ['joint1'], 'bent_paper')}
+    sim_params = specs['sim_node'].parameters
+    assert (sim_params['image_latency'], sim_params['stamp_jitter'], sim_params['drop_rate']) == (0.1, 0.01, 0.05)
+    for name in ('tracker_node', 'calibrator_node', 'servo_node'):  # they run on the simulator's /clock
+        assert specs[name].parameters['use_sim_time'] is True, name
+    assert 'use_sim_time' not in specs['recorder_node'].parameters  # log times stay wall clock
+    assert 'detector' not in specs['tracker_node'].parameters  # the sphere scene: the YAML's blobs
+    tag_args = parser.parse_args(['--scene', str(config_file('scene_puma_tags.yaml'))])
+    tracker = {s.executable: s for s in demo.node_specs(tag_args, tmp_path, ['joint1'], 'bent_paper')}['tracker_node']
+    assert {k: tracker.parameters[k] for k in ('detector', 'tag_family', 'tag_ids')} == \
+        {'detector': 'tags', 'tag_family': 'apriltag_36h11', 'tag_ids': [0, 1]}
+    sim = _sim(ros_context, *[Parameter(k, value=v) for k, v in sim_params.items()])
+    try:
+        timing = sim._schedule.timing
+        assert (timing.image_latency, timing.stamp_jitter, timing.drop_rate) == (0.1, 0.01, 0.05)
+    finally:
+        sim.destroy_node()
+
+
+def test_bad_camera_timings_are_refused_by_name(ros_context):
+    for overrides, needle in (([Parameter('stamp_jitter', value=0.02), Parameter('right_stamp_offset', value=0.01)],
+                               'half the frame period'),
+                              ([Parameter('joint_state_rate', value=300.0)], 'joint_state_rate'),
+                              ([Parameter('synchronous', value=True), Parameter('drop_rate', value=0.1)],
+                               'drop_rate')):
+        with pytest.raises(InputError, match=needle):
+            _sim(ros_context, *overrides)

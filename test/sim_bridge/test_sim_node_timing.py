@@ -62,8 +62,8 @@ def test_real_time_factor_paces_frames_and_can_be_changed(ros_context, clock):
     try:
         assert sim.get_parameter('real_time_factor').value == 1.0
         period = sim.world.frame_period
-        tick = period / 5
-        assert sim._timer_period == pytest.approx(tick)      # checks five times per frame interval
+        tick = 1.0 / sim.get_parameter('joint_state_rate').value / 2
+        assert sim._timer_period == pytest.approx(tick)      # checks twice per joint-state interval (100 Hz)
         assert abs(_frames_over(sim, clock, 1.0, tick) - round(1.0 / period)) <= 1
         assert abs(_frames_over(sim, clock, 2.0, tick) - round(2.0 / period)) <= 1
         # twice real time, at once; the world still advances one frame period per frame
@@ -87,13 +87,14 @@ def test_real_time_factor_paces_frames_and_can_be_changed(ros_context, clock):
         # back to real time after a stall: at most half a second of frames is caught up, then paced
         assert sim.set_parameters([Parameter('real_time_factor', value=1.0)])[0].successful
         clock.now += 5.0
-        burst = 0
-        while True:
+        before = sim.frames_published
+        while True:  # each callback runs the ticks that are due, up to one exposure: commands in between
             n = sim.frames_published
             sim._on_timer()
+            assert sim.frames_published - n <= 1
             if sim.frames_published == n:
                 break
-            burst += 1
+        burst = sim.frames_published - before
         assert round(0.5 / period) <= burst <= round(0.5 / period) + 2, burst  # the due one + 0.5 s of them
         assert abs(_frames_over(sim, clock, 1.0, tick) - round(1.0 / period)) <= 1
     finally:
