@@ -41,7 +41,8 @@ Everything is deterministic: every random stream is a ``numpy.random.default_rng
 
 Modules: :mod:`~sim_bridge.study.core` (one case), :mod:`~sim_bridge.study.tasks` (named, random and hard
 tasks per scene), :mod:`~sim_bridge.study.runner` (local processes or Dask), :mod:`~sim_bridge.study.report`
-(tables, figures, report.md and results.json).
+(tables, figures, report.md and results.json: every run, with the per-frame error stacks and joint
+paths of the named tasks only).
 """
 from .core import (
     FACE_MARKERS,

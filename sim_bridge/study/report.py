@@ -10,8 +10,8 @@ import numpy as np
 
 from .core import FRAME_PERIOD, PAPER_ERRORS_DEG, PAPER_ITERATIONS, StudySettings, noise_floor_ratio
 
-__all__ = ['dq20_rows', 'dq20_table', 'findings', 'markdown_table', 'plot_decay', 'plot_error_bound', 'plot_joints',
-           'plot_success', 'ratio_max', 'success_rows', 'success_table', 'summarize', 'write_report']
+__all__ = ['BULKY_TRACES', 'dq20_rows', 'dq20_table', 'findings', 'markdown_table', 'plot_decay', 'plot_error_bound',
+           'plot_joints', 'plot_success', 'ratio_max', 'success_rows', 'success_table', 'summarize', 'write_report']
 
 
 def summarize(results) -> list[dict]:
@@ -194,6 +194,11 @@ def plot_joints(results, path, title: str = '') -> Path:
 
 # -- tables over scenes and task families -------------------------------------------------------
 
+#: Per-frame traces results.json keeps for the ``named`` tasks only (the figures' cases): the error stacks
+#: and joint paths of hundreds of random runs would make it hundreds of megabytes.
+BULKY_TRACES = ('components_px', 'q_path_deg')
+
+
 def ratio_max(r) -> float:
     """The largest |joint error| / bound of a run (inf when it has none: a failed run)."""
     with np.errstate(divide='ignore', invalid='ignore'):
@@ -367,8 +372,10 @@ def write_report(results, out_dir, settings: StudySettings | None = None, comman
     out.mkdir(parents=True, exist_ok=True)
     results = list(results)
     rows = summarize(results)
-    (out / 'results.json').write_text(json.dumps({'settings': asdict(settings), 'summary': rows,
-                                                  'runs': [r.to_dict() for r in results]}, indent=1))
+    runs = [r.to_dict() if r.task_family == 'named' else
+            {**r.to_dict(), **{k: [] for k in BULKY_TRACES}} for r in results]
+    (out / 'results.json').write_text(json.dumps({'settings': asdict(settings), 'summary': rows, 'runs': runs},
+                                                 indent=1))
     scenes = list(dict.fromkeys(r.scene for r in results))
     parts = [f'# Reproduction of Ruf & Horaud 1999, section 6: scenes {", ".join(scenes) or "-"}\n']
     if command:

@@ -134,6 +134,11 @@ def test_report_table_and_plots(paper_case, tmp_path):
     assert len(data['runs']) == 3 and data['summary'][1]['method'] == 'projective-paper'
     assert data['runs'][0]['scene'] == 'puma560_paper' and data['runs'][0]['noise'] == 'loop'
     assert len(data['runs'][0]['dq20_deg']) == 6
+    assert data['runs'][0]['components_px'] and data['runs'][0]['q_path_deg']      # a named task keeps its traces
+    random_run = RunResult(**{**data['runs'][0], 'task_family': 'random'})
+    write_report([random_run], tmp_path / 'random')
+    kept = json.loads((tmp_path / 'random' / 'results.json').read_text())['runs'][0]
+    assert kept['components_px'] == [] and kept['q_path_deg'] == [] and kept['error_rms_px']
     RunResult(**data['runs'][0])                          # round trip of the stored runs
 
 
