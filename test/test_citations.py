@@ -2,7 +2,8 @@
 
 * no path of a particular machine (``/work/``, ``/home/``) and no notes outside the repository
   (``shared/notes``, ``../shared``) are cited;
-* every ``doc/<name>.md`` cited in the code, the tests, the benchmarks or the documents exists.
+* every ``doc/<name>.md`` cited in the code, the tests, the benchmarks or the documents exists;
+* every file or folder ARCHITECTURE.md names (in backquotes) exists, so that it stays true.
 """
 from __future__ import annotations
 
@@ -38,3 +39,16 @@ def test_cited_doc_pages_exist():
     missing = [f'{p.relative_to(REPO)}: doc/{name}' for p in _files()
                for name in DOC.findall(p.read_text(errors='replace')) if not (REPO / 'doc' / name).is_file()]
     assert not missing, 'cited but not in doc/:\n' + '\n'.join(missing)
+
+
+def test_the_paths_architecture_names_exist():
+    text = (REPO / 'ARCHITECTURE.md').read_text()
+    named = {m for m in re.findall(r'`([\w./-]+)`', text)
+             if '/' in m or re.search(r'\.(py|md|yaml|ini|toml)$', m)}
+    assert len(named) > 20, named
+    def exists(name):  # a path from the root or a package, or ``module.attribute`` of a module there
+        stems = [name, name.rsplit('.', 1)[0] + '.py'] if '.' in name.rsplit('/', 1)[-1] else [name]
+        return any((REPO / d / stem).exists() for d in ('', 'projective_servo', 'sim_bridge', 'test') for stem in stems)
+
+    missing = sorted(m for m in named if not m.startswith('/') and not exists(m.rstrip('/')))
+    assert not missing, f'ARCHITECTURE.md names what is not in the tree: {missing}'

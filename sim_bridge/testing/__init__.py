@@ -12,6 +12,7 @@ Modules
 ``run_bag``    a recorded run (acquisition and servoing) written into a bag without ROS.
 ``images``     synthetic images of shaded spheres with known centres, for the tracker.
 ``tag_images`` synthetic images of printed fiducial tags with known corners, for the tag detector.
+``delayed_loop``  the servo in one process against the simulated arm, with a live graph's latencies.
 
 The simulator world the tests share is the ``world`` fixture of the root ``conftest.py``.
 """

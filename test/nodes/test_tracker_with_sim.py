@@ -46,7 +46,9 @@ def test_tracker_follows_simulated_arm(ros_context, tmp_path):
     node.create_subscription(PointCloud2, '/ground_truth/features', keep(truth), qos)
     traj_pub = node.create_publisher(JointTrajectory, '/joint_trajectory_controller/joint_trajectory', 10)
     try:
-        assert spin_until(executor, lambda: len(measured) >= 2, timeout=60.0), (sim.output(), tracker.output())
+        # both streams flowing (discovery of each topic can take several frames on a loaded machine)
+        assert spin_until(executor, lambda: len(set(measured) & set(truth)) >= 2, timeout=60.0), \
+            (sim.output(), tracker.output())
         # move the arm start -> goal over 1.5 s of simulated time (30 frames at 20 Hz)
         assert spin_until(executor, lambda: traj_pub.get_subscription_count() > 0, timeout=10.0)
         traj = JointTrajectory(joint_names=joints)
@@ -56,7 +58,8 @@ def test_tracker_follows_simulated_arm(ros_context, tmp_path):
             point.time_from_start.sec = int(0.25 * (k + 1))
             traj.points.append(point)
         traj_pub.publish(traj)
-        assert spin_until(executor, lambda: len(measured) >= FRAMES, timeout=90.0), (len(measured), tracker.output())
+        assert spin_until(executor, lambda: len(set(measured) & set(truth)) >= FRAMES, timeout=90.0), \
+            (len(measured), len(truth), tracker.output())
     finally:
         tracker_rc = tracker.stop()
         sim.stop()
