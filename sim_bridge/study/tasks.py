@@ -41,7 +41,7 @@ MAX_COND = 200.0
 #: its own markers, which gives a larger figure than all seven).
 NEAR_SINGULAR_COND = 400.0
 #: Fraction of each joint's range kept free at both limits.
-LIMIT_MARGIN = 0.05
+LIMIT_MARGIN = 0.1
 HARD_FAMILIES = ('hard-rotation', 'hard-depth', 'hard-singular', 'hard-minimum')
 
 
@@ -144,17 +144,18 @@ def random_tasks(world: StereoArmWorld, count: int, seed: int = 0, settings: Stu
 
     Task k is drawn from its own stream (seed, scene name, k): start and goal uniform within the
     protocol's trial amplitudes around the acquisition's zero reference (where the markers are in
-    view), redrawn until the path is admissible and the image moves by at least ``min_motion_px``.
+    view), intersected with the limits less their margins, redrawn until the path is admissible and the image moves by at least ``min_motion_px``.
     Raises RuntimeError if ``tries`` draws give no admissible task.
     """
     _, q0 = zero_reference(world, settings or StudySettings())
     amp = default_amplitudes(world.joint_kinds)
     lo, hi = _limit_range(world)
+    low, high = np.maximum(q0 - amp, lo), np.minimum(q0 + amp, hi)      # uniform, no pile-up at a margin
     out = []
     for k in range(int(count)):
         rng = np.random.default_rng([int(seed), _scene_code(world), 5, k])
         for _ in range(tries):
-            start, goal = (np.clip(q0 + rng.uniform(-1.0, 1.0, size=len(q0)) * amp, lo, hi) for _ in range(2))
+            start, goal = (rng.uniform(low, high) for _ in range(2))
             if _image_motion(world, start, goal) >= min_motion_px and check_path(world, start, goal) is None:
                 out.append(StudyTask(f'random-{k}', 'random', tuple(map(float, start)), tuple(map(float, goal))))
                 break
