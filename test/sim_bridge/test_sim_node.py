@@ -382,13 +382,24 @@ def _unsynchronised_run(context, frames, seed):
     sim, probe, ex = _stepped(context, Parameter('right_stamp_offset', value=0.005),
                               Parameter('stamp_jitter', value=0.01), Parameter('drop_rate', value=0.25),
                               Parameter('seed', value=seed))
+    sent = {'left': 0, 'right': 0}   # images the simulator published, per camera
+    for side in sent:
+        publisher = getattr(sim, f'_pub_{side}')
+
+        def counting(msg, side=side, publish=publisher.publish):
+            sent[side] += 1
+            publish(msg)
+        publisher.publish = counting
     try:
         sim.world.command_velocity([0.3, -0.2, 0.2, 0.0, 0.0, 0.0])
         for _ in range(frames):
             sim.advance()
         assert sim.frames_published == frames
         got = probe.got
-        spin_until(ex, lambda: False, 1.0)  # everything published has arrived (reliable, deep queues)
+        assert min(sent.values()) > 0
+        # everything published has arrived (reliable, deep queues): waited for, not for a fixed time
+        assert spin_until(ex, lambda: all(len(got[side]) == sent[side] for side in sent), 30.0), \
+            (sent, {side: len(got[side]) for side in sent})
         return _stamps(got['left']), _stamps(got['right']), sim.pairs_published
     finally:
         ex.shutdown()
