@@ -9,6 +9,7 @@ Writes the 'control_cycle' section of BENCHMARKS.md.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -24,6 +25,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--repeats', type=int, default=20000)
     args = parser.parse_args()
+    load = os.getloadavg()[0]
     rng = np.random.default_rng(0)
     P_l, P_r, G, M0, _ = projective_scene(rng)
     model = ProjectiveModel(joints=[{'name': f'j{k}', 'type': 'revolute'} for k in range(6)],
@@ -49,7 +51,8 @@ def main():
         rows.append(f'| {name} | {np.median(us):.1f} | {np.percentile(us, 90):.1f} | {np.percentile(us, 99):.1f} |')
     med = np.median(np.array(times['cycle'][100:])) * 1e6
     body = (f'`ProjectiveModel.image_jacobian(q, 7 markers)` + `servo_law` (the controller\'s law: damped least squares, velocity limits), 6 joints, '
-            f'{args.repeats} cycles after 100 warm-up cycles, one process.\n\n' + '\n'.join(rows) +
+            f'{args.repeats} cycles after 100 warm-up cycles, one process; load average {load:.1f} at the start '
+            f'(the machine is shared).\n\n' + '\n'.join(rows) +
             f'\n\nTarget: median <= 100 us per cycle. Measured median: {med:.1f} us '
             f'({"met" if med <= 100 else "NOT met"}).')
     write_section('control_cycle', 'Control cycle: image Jacobian + servo law (issue 2)', body,

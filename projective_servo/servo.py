@@ -4,7 +4,9 @@ One call of :meth:`ServoController.step` per stereo feature frame runs the named
 :mod:`projective_servo.control`:
 
 1. the error stack ``e = s - s*`` over the markers in use (configured, in the goal, reconstructed
-   in the model, and seen in both images now), stacked per marker as (u_l, v_l, u_r, v_r);
+   in the model, and seen in both images now), stacked per marker as (u_l, v_l, u_r, v_r); given
+   the joint values at the frame's exposure, moved forward to now with the model,
+   ``s + m(q_now) - m(q_image)`` (:mod:`projective_servo.latency`);
 2. the image Jacobian ``J`` of eq. (46) at the measured joint values (or at the goal's, or the mean
    of both: ViSP's ``vpServo::CURRENT``, ``DESIRED``, ``MEAN``);
 3. the servo law of eq. (47), ``qdot = -lambda J^+ e`` (:func:`~projective_servo.control.servo_law`:
@@ -13,12 +15,16 @@ One call of :meth:`ServoController.step` per stereo feature frame runs the named
 4. the safety scales, in the manner of MoveIt Servo: slow-down then halt before a singularity
    (condition number of J at the measured joint values) and before a joint limit; besides them,
    halts on stale input (ages computed from the times the messages were *received*, never from
-   their header stamps), on invalid input and on too few visible markers;
+   their header stamps), on invalid input and on too few visible markers; then the acceleration
+   limits (:class:`~projective_servo.control.MotionLimiter`);
 5. the progress monitor: convergence (``max |e| < tolerance_px`` for ``settle_frames`` frames in a
    row), divergence (the error growing for several frames) and stall.
 
-The command is always finite; it is exactly zero in every state but RUNNING. A halt is latched:
-the controller stays halted (and commands zeros) until :meth:`ServoController.start` re-arms it.
+The command is always finite; it is exactly zero in every state but RUNNING, except for the ramp
+to rest after a gentle stop with acceleration limits (``ServoOutput.braking``; a stop, pause,
+convergence, stall or singularity halt: :meth:`ServoController.brake` continues it between frames).
+A halt is latched: the controller stays halted (and commands zeros, or finishes its ramp) until
+:meth:`ServoController.start` re-arms it.
 The law is memoryless, so resuming after a pause continues from the measured state.
 
 Examples
