@@ -11,7 +11,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -186,12 +185,3 @@ class Launcher:
     def __exit__(self, *exc):
         self.stop_all()
 
-
-def wait_for(condition, timeout: float, step: float = 0.05) -> bool:
-    """Poll ``condition()`` until true or ``timeout`` s passed."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(step)
-    return bool(condition())
