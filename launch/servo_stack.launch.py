@@ -7,14 +7,17 @@ The arm's ros2_control driver (a ``JointGroupVelocityController`` on
 ``/joint_velocity_controller/commands``, a ``JointTrajectoryController`` on
 ``/joint_trajectory_controller/joint_trajectory``, ``/joint_states``) and the two camera drivers
 run on their own; doc/real_arm.md says how to set them up and the order of the service calls.
-``left_image``/``right_image`` remap the tracker's image topics to the drivers'.
+``left_image``/``right_image`` remap the tracker's image topics to the drivers' (their
+``/compressed`` topics with ``image_transport:=compressed``); ``markers:=tags`` (the default) tracks
+the printed tags ``tag_ids`` (doc/tags/), ``markers:=blobs`` coloured markers.
 """
+import yaml
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from projective_servo import topics
+from projective_servo import tags, topics
 from projective_servo.launching import NODE_MODULES, node_parameters
 
 
@@ -23,14 +26,30 @@ def _node(executable: str, parameters: list, **kwargs) -> Node:
                 parameters=parameters, output='screen', emulate_tty=True, **kwargs)
 
 
+def _tag_ids(text: str) -> list:
+    try:
+        ids = yaml.safe_load(text)
+    except yaml.YAMLError:
+        ids = None
+    if not (isinstance(ids, list) and ids and all(isinstance(i, int) and not isinstance(i, bool) for i in ids)):
+        raise ValueError(f"tag_ids:={text!r}: expected a list of tag numbers such as '[0, 1]'")
+    return ids
+
+
 def _nodes(context):
     profile = LaunchConfiguration('robot_profile').perform(context)
     clock = {'use_sim_time': LaunchConfiguration('use_sim_time').perform(context) == 'true'}
-    remappings = [(ours, theirs) for ours, theirs in (
+    transport = LaunchConfiguration('image_transport').perform(context)
+    suffix = '/compressed' if transport == 'compressed' else ''
+    remappings = [(ours + suffix, theirs + suffix) for ours, theirs in (
         (topics.LEFT_IMAGE, LaunchConfiguration('left_image').perform(context)),
         (topics.RIGHT_IMAGE, LaunchConfiguration('right_image').perform(context))) if ours != theirs]
+    tracker = {**clock, 'image_transport': transport}
+    if LaunchConfiguration('markers').perform(context) == 'tags':
+        tracker.update(detector='tags', tag_family=LaunchConfiguration('tag_family').perform(context),
+                       tag_ids=_tag_ids(LaunchConfiguration('tag_ids').perform(context)))
     nodes = [
-        _node('tracker_node', node_parameters('tracker_node', clock,
+        _node('tracker_node', node_parameters('tracker_node', tracker,
                                               [LaunchConfiguration('tracker_params').perform(context)]),
               remappings=remappings),
         _node('calibrator_node', node_parameters('calibrator_node', {
@@ -50,10 +69,19 @@ def generate_launch_description() -> LaunchDescription:
                                           'types, trial amplitudes, velocity and position limits'),
         DeclareLaunchArgument('tracker_params', default_value='',
                               description="extra parameter file for the tracker (your markers' colours)"),
+        DeclareLaunchArgument('markers', default_value='tags', choices=['tags', 'blobs'],
+                              description='printed fiducial tags (tag_family, tag_ids) or coloured markers '
+                                          '(their colours in tracker_params)'),
+        DeclareLaunchArgument('tag_family', default_value=tags.DEFAULT_FAMILY,
+                              description=f'family of the printed tags: {", ".join(tags.TAG_FAMILIES)}'),
+        DeclareLaunchArgument('tag_ids', default_value='[0]', description='the tags on the tool, e.g. [0, 1]'),
         DeclareLaunchArgument('left_image', default_value=topics.LEFT_IMAGE,
-                              description="the left camera driver's sensor_msgs/Image topic"),
+                              description="the left camera driver's image topic (without /compressed)"),
         DeclareLaunchArgument('right_image', default_value=topics.RIGHT_IMAGE,
-                              description="the right camera driver's sensor_msgs/Image topic"),
+                              description="the right camera driver's image topic (without /compressed)"),
+        DeclareLaunchArgument('image_transport', default_value='raw', choices=['raw', 'compressed'],
+                              description='raw: sensor_msgs/Image; compressed: CompressedImage (JPEG, PNG) on '
+                                          '<image topic>/compressed'),
         DeclareLaunchArgument('model_path', default_value='MODEL.yaml',
                               description='MODEL.yaml the calibrator writes after ~/acquire and, when it '
                                           'exists, loads and publishes at start-up (the servo takes it from there)'),

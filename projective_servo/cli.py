@@ -19,6 +19,7 @@ COMMANDS = {
     'analyze': 'analyze',
     'bag': 'bag',
     'reproduce': 'reproduce',
+    'tag': 'tag',
 }
 
 

@@ -8,13 +8,15 @@ the ids stay the same whatever the tag's pose: they go through ``/stereo/feature
 the bags like the sphere markers' ids.
 
 Detection is OpenCV's ``cv2.aruco.ArucoDetector`` (quads from adaptive thresholds, the tag's bits
-decoded with error correction); a tag id seen twice in one image is ambiguous and reported as not
-seen. Its corners are then refined here (:func:`refine_corners`): along each of the four sides of
-the tag's black border, the edge is located to a fraction of a pixel on profiles across it (where
-the bright area of the profile, between the black border and the white quiet zone, balances), a
-line is fitted to those edge points, and the corners are the intersections of adjacent lines. A
-perspective image of a square has straight sides, so this uses the whole side rather than the few
-pixels at a corner.
+decoded with error correction, its corners by OpenCV's cornerSubPix); a tag found in the previous
+image is first looked for near where it was. A tag id seen twice in one image is ambiguous and
+reported as not seen, unless the tag was found in the previous image (then the copy near where it
+was is kept). The corners are then refined here (:func:`refine_corners`): along each of the four
+sides of the tag's black border, the edge is located to a fraction of a pixel on profiles across
+it (where the bright area of the profile, between the black border and the white quiet zone,
+balances), a line is fitted to those edge points, and the corners are the intersections of
+adjacent lines. A perspective image of a square has straight sides, so this uses the whole side
+rather than the few pixels at a corner. Figures: BENCHMARKS.md, "Fiducial tags".
 
 Pixel coordinates: (u, v) = (column, row), the centre of pixel (0, 0) at (0, 0), as in
 :mod:`projective_servo.tracking`. Point arrays are rows (N, 2).
@@ -45,6 +47,13 @@ TAG_FAMILIES = {
     'aruco_7x7_1000': cv2.aruco.DICT_7X7_1000,
 }
 CORNERS = 4
+#: a tag seen in the previous image is searched in its bounding box grown by this fraction of its size ...
+ROI_MARGIN = 1.0
+#: ... and by at least this many pixels
+ROI_MIN_MARGIN = 16
+#: the refinement's passes: how far (modules) the profiles reach to either side of the edge (one pass
+#: from the detector's sub-pixel corners is as accurate as two from its pixel corners, at half the time)
+REACHES = (0.7,)
 DEFAULT_FAMILY = 'apriltag_36h11'
 #: least grey-level difference between a tag's black border and its white quiet zone
 DEFAULT_MIN_CONTRAST = 20.0
@@ -127,7 +136,7 @@ def _side_lines(gray: np.ndarray, corners: np.ndarray, half: float, min_contrast
     inner = _trend(s, prof[:, :, :2].mean(axis=2))
     outer = _trend(s, prof[:, :, -2:].mean(axis=2))
     contrast = outer - inner
-    if np.median(contrast, axis=1).min() < min_contrast:
+    if contrast.mean(axis=1).min() < min_contrast:
         return None
     g = np.clip((prof - inner[..., None]) / np.maximum(contrast, 1e-9)[..., None], -0.5, 1.5)
     r = offsets[-1] - 0.25 * (g.sum(axis=2) - 0.5 * (g[..., 0] + g[..., -1]))    # trapezoid rule
@@ -137,8 +146,8 @@ def _side_lines(gray: np.ndarray, corners: np.ndarray, half: float, min_contrast
     edge = base + r[..., None] * n[:, None, :]
     centre, normal = _fit_lines(edge, valid)
     residual = np.abs(((edge - centre[:, None, :]) * normal[:, None, :]).sum(axis=2))
-    limit = np.maximum(0.3, 3.0 * np.array([np.median(res[v]) for res, v in zip(residual, valid)]))
-    keep = valid & (residual <= limit[:, None])
+    typical = (residual * valid).sum(axis=1) / valid.sum(axis=1)        # mean |residual| of the valid points
+    keep = valid & (residual <= np.maximum(0.3, 3.0 * typical)[:, None])
     if keep.sum(axis=1).min() < 4:
         return None
     return _fit_lines(edge, keep)
@@ -147,15 +156,15 @@ def _side_lines(gray: np.ndarray, corners: np.ndarray, half: float, min_contrast
 def refine_corners(gray: np.ndarray, corners: np.ndarray, modules: int, min_contrast: float = DEFAULT_MIN_CONTRAST):
     """Corners of a tag's black square (4, 2), refined from straight lines fitted to its four sides.
 
-    Two passes: the first from the detector's corners with profiles reaching 0.45 module to either
-    side of the edge, the second from the first's corners, 0.7 module (profiles centred on the
-    edge, kept inside the one-module black border and the quiet zone).
+    One pass per entry of :data:`REACHES`, each from the previous one's corners, with profiles
+    reaching that many modules to either side of the edge (kept inside the one-module black border
+    and the quiet zone: the start must be within a few tenths of a module).
 
     Parameters
     ----------
     gray : (H, W) uint8
     corners : (4, 2)
-        Approximate corners (within about a pixel), in order around the square.
+        Approximate corners (within a few tenths of a module), in order around the square.
     modules : int
         Modules across the tag, border included.
     min_contrast : float
@@ -168,7 +177,7 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, modules: int, min_cont
     """
     start = np.asarray(corners, dtype=np.float64).reshape(4, 2)
     current = start
-    for reach in (0.45, 0.7):
+    for reach in REACHES:
         module = np.linalg.norm(np.roll(current, -1, axis=0) - current, axis=1).min() / modules
         lines = _side_lines(gray, current, float(np.clip(reach * module, 1.0, 4.0)), min_contrast)
         if lines is None:
@@ -188,6 +197,10 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, modules: int, min_cont
 
 class TagDetector:
     """Tags of one family in one image; the corners of the configured tags as (4 T, 2) points.
+
+    A tag found in the previous image is looked for first in a window around where it was (its
+    bounding box grown by :data:`ROI_MARGIN` of its size, at least :data:`ROI_MIN_MARGIN` px);
+    the whole image is searched when a configured tag is still missing (and on the first image).
 
     Parameters
     ----------
@@ -219,46 +232,78 @@ class TagDetector:
         self.modules = _modules(dictionary)
         self.min_contrast = float(min_contrast)
         params = cv2.aruco.DetectorParameters()
-        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE   # refine_corners does it
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX   # the start of refine_corners
         self._detector = cv2.aruco.ArucoDetector(dictionary, params)
         self._row = {t: k for k, t in enumerate(tags)}
+        self._last: dict = {}                   # tag -> its corners (4, 2) in the previous image
+        self.full_searches = 0                  # images searched whole (for tests and benchmarks)
 
-    def detect(self, image: np.ndarray) -> np.ndarray:
-        """(4 T, 2) corners in the order of :attr:`ids`; NaN rows for tags not seen, ambiguous or unrefined."""
-        gray = to_gray(image)
-        out = np.full((CORNERS * len(self.tag_ids), 2), np.nan)
+    def reset(self) -> None:
+        """Forget where the tags were: the next image is searched whole."""
+        self._last = {}
+
+    def _search(self, image: np.ndarray, x0: int = 0, y0: int = 0, x1: int | None = None,
+                y1: int | None = None) -> dict:
+        """{tag: refined corners} of our tags found once in ``image[y0:y1, x0:x1]`` (image coordinates)."""
+        gray = to_gray(image[y0:y1, x0:x1])
         corners, ids, _ = self._detector.detectMarkers(gray)
         if ids is None:
-            return out
+            return {}
         found = [int(i) for i in np.asarray(ids).reshape(-1)]
+        out = {}
         for quad, tag in zip(corners, found):
-            row = self._row.get(tag)
-            if row is None or found.count(tag) > 1:
+            if tag not in self._row or found.count(tag) > 1:
                 continue                                # not ours, or two tags with one id: ambiguous
             refined = refine_corners(gray, np.asarray(quad).reshape(4, 2), self.modules, self.min_contrast)
             if refined is not None:
-                out[CORNERS * row:CORNERS * (row + 1)] = refined
+                out[tag] = refined + (x0, y0)
+        return out
+
+    def detect(self, image: np.ndarray) -> np.ndarray:
+        """(4 T, 2) corners in the order of :attr:`ids`; NaN rows for tags not seen, ambiguous or unrefined."""
+        h, w = image.shape[:2]
+        found: dict = {}
+        for tag, corners in self._last.items():
+            lo, hi = corners.min(axis=0), corners.max(axis=0)
+            margin = max(ROI_MIN_MARGIN, ROI_MARGIN * float((hi - lo).max()))
+            x0, y0 = (int(max(0, np.floor(v - margin))) for v in lo)
+            x1, y1 = int(min(w, np.ceil(hi[0] + margin) + 1)), int(min(h, np.ceil(hi[1] + margin) + 1))
+            if x1 - x0 > 8 and y1 - y0 > 8:
+                hit = self._search(image, x0, y0, x1, y1).get(tag)
+                if hit is not None:
+                    found[tag] = hit
+        if len(found) < len(self.tag_ids):
+            self.full_searches += 1
+            whole = self._search(image)
+            found = {**whole, **{t: c for t, c in found.items() if t not in whole}}
+        self._last = found
+        out = np.full((CORNERS * len(self.tag_ids), 2), np.nan)
+        for tag, corners in found.items():
+            row = self._row[tag]
+            out[CORNERS * row:CORNERS * (row + 1)] = corners
         return out
 
 
 class StereoTagTracker:
-    """A :class:`TagDetector` on both images of a stereo pair; yields StereoFeatures like StereoTracker.
+    """A :class:`TagDetector` per image of a stereo pair; yields StereoFeatures like StereoTracker.
 
-    Tags are identified by their codes, so no tracking state is needed and predictions are not
-    used (the arguments exist so that the tracker node drives both trackers alike).
+    Tags are identified by their codes: predictions are not needed (the arguments exist so that
+    the tracker node drives both trackers alike); each side remembers only where its tags were.
     """
 
     markers = None                                      # no per-marker colours (debug drawing in white)
 
     def __init__(self, family: str = DEFAULT_FAMILY, tag_ids: Sequence[int] = (0,),
                  min_contrast: float = DEFAULT_MIN_CONTRAST):
-        self.detector = TagDetector(family, tag_ids, min_contrast)
-        self.ids = self.detector.ids
+        self.left = TagDetector(family, tag_ids, min_contrast)
+        self.right = TagDetector(family, tag_ids, min_contrast)
+        self.ids = self.left.ids
 
     def reset(self) -> None:
-        """Nothing is carried between frames."""
+        self.left.reset()
+        self.right.reset()
 
     def update(self, left: np.ndarray, right: np.ndarray, stamp: float = 0.0,
                predicted_left: np.ndarray | None = None, predicted_right: np.ndarray | None = None) -> StereoFeatures:
         """The configured tags' corners in both images; NaN rows where a tag is not seen."""
-        return StereoFeatures(float(stamp), self.ids, self.detector.detect(left), self.detector.detect(right))
+        return StereoFeatures(float(stamp), self.ids, self.left.detect(left), self.right.detect(right))

@@ -14,6 +14,7 @@ import types
 from pathlib import Path
 
 import pytest
+import yaml
 
 from projective_servo import topics
 from projective_servo.launching import NODE_MODULES
@@ -146,6 +147,9 @@ def test_launch_runs_for_every_choice(path, monkeypatch):
             overrides = [p for p in node.kwargs['parameters'] if isinstance(p, dict)]
             for value in itertools.chain.from_iterable(o.values() for o in overrides):
                 assert isinstance(value, (bool, int, float, str, list)), (exe, value)
+            declared = set(yaml.safe_load(files[0].read_text())[NODE_MODULES[exe][1]]['ros__parameters'])
+            unknown = {k for o in overrides for k in o} - declared - {'use_sim_time'}
+            assert not unknown, f'{exe}: {sorted(unknown)} are not parameters of config/{exe}.yaml'
             if exe != 'sim_node':
                 assert any('use_sim_time' in o for o in overrides), f'{exe}: use_sim_time not set'
         seen.update(executables)
@@ -193,3 +197,19 @@ def test_servo_stack_remaps_the_cameras_and_adds_the_profile(monkeypatch, tmp_pa
     assert str(profile) not in nodes['tracker_node']['parameters']
     with pytest.raises(FileNotFoundError, match='missing.yaml'):
         _nodes_for(path, monkeypatch, robot_profile=str(tmp_path / 'missing.yaml'))
+
+
+def test_servo_stack_compressed_images_and_tags(monkeypatch):
+    path = REPO / 'launch' / 'servo_stack.launch.py'
+    nodes = _nodes_for(path, monkeypatch, left_image='/cam_left/image_raw', image_transport='compressed',
+                       tag_ids='[3, 4]')
+    tracker = nodes['tracker_node']
+    assert tracker['remappings'] == [(topics.LEFT_IMAGE + '/compressed', '/cam_left/image_raw/compressed')]
+    overrides = tracker['parameters'][-1]
+    assert overrides['image_transport'] == 'compressed' and overrides['detector'] == 'tags'
+    assert overrides['tag_ids'] == [3, 4] and overrides['tag_family'] == 'apriltag_36h11'
+    blobs = _nodes_for(path, monkeypatch, markers='blobs')['tracker_node']['parameters'][-1]
+    assert 'detector' not in blobs and blobs['image_transport'] == 'raw'
+    for bad in ('3', '[a]', '[]', '[true]'):
+        with pytest.raises(ValueError, match='tag_ids'):
+            _nodes_for(path, monkeypatch, tag_ids=bad)

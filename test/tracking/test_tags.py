@@ -46,9 +46,30 @@ def test_several_tags_together_and_foreign_or_duplicate_tags():
     assert np.isnan(found[:4]).all()
     np.testing.assert_allclose(found[4:8], a, atol=0.3)
     np.testing.assert_allclose(found[8:12], b, atol=0.3)
-    # the same id twice in one image is ambiguous: not reported
-    twice = detector.detect(draw_tags(SHAPE, [(0, a), (0, d), (5, b)], rng=rng))
-    assert np.isnan(twice[4:8]).all() and np.isfinite(twice[8:12]).all()
+    # the same id twice in one image: the copy where the tag was in the previous image is kept ...
+    twice = draw_tags(SHAPE, [(0, a), (0, d), (5, b)], rng=rng)
+    np.testing.assert_allclose(detector.detect(twice)[4:8], a, atol=0.3)
+    # ... and without a previous image it is ambiguous: not reported
+    detector.reset()
+    found = detector.detect(twice)
+    assert np.isnan(found[4:8]).all() and np.isfinite(found[8:12]).all()
+
+
+def test_tags_seen_before_are_searched_near_where_they_were():
+    rng = np.random.default_rng(12)
+    detector = TagDetector('apriltag_36h11', [2, 4])
+    a = random_corners(rng, (70, 90), ((150, 150), (250, 400)))
+    b = random_corners(rng, (70, 90), ((500, 150), (600, 400)))
+    for step in range(5):                             # both tags drift by 6 px per image
+        shift = np.array([6.0, -4.0]) * step
+        found = detector.detect(draw_tags(SHAPE, [(2, a + shift), (4, b - shift)], rng=rng))
+        np.testing.assert_allclose(found, np.vstack([a + shift, b - shift]), atol=0.3)
+    assert detector.full_searches == 1                # the first image only
+    found = detector.detect(draw_tags(SHAPE, [(2, a)], rng=rng))       # tag 4 leaves the view
+    assert np.isnan(found[4:]).all() and detector.full_searches == 2
+    jumped = random_corners(rng, (60, 70), ((360, 200), (400, 380)))   # tag 2 jumps out of its window
+    found = detector.detect(draw_tags(SHAPE, [(2, jumped), (4, b)], rng=rng))
+    np.testing.assert_allclose(found, np.vstack([jumped, b]), atol=0.3)
 
 
 def test_no_tag_or_too_little_contrast_gives_nan_rows():
