@@ -93,7 +93,8 @@ noise 1 grey level); error = distance of each refined corner to its true positio
 Load average when run: {os.getloadavg()[0]:.1f} (on 2 cores: wall times of a loaded machine are longer than the CPU time).
 Issue 14's targets: median <= 0.1 px, p99 <= 0.5 px, no identity swaps, <= 5 ms per stereo pair (median).
 '''
-    write_section('tags', 'Fiducial tags: corner accuracy and time per stereo pair (issue 14)', body)
+    write_section('tags', 'Fiducial tags: corner accuracy and time per stereo pair (issue 14)', body,
+                  command=f'python -m benchmarks.bench_tags --poses {args.poses} --pairs {args.pairs}')
     print(body)
 
 
