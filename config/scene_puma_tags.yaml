@@ -1,8 +1,12 @@
 # The paper's set-up (config/scene_puma.yaml: arm, rig, lighting, tasks) with fiducial tags instead of
-# the coloured spheres: two AprilTag 36h11 plates (tags 0 and 1, 5 cm black squares) on the palm's
-# front face, tilted 20 deg up and down about the tool's y axis, meeting in a ridge towards the
-# cameras. Two planes, so the 8 corners are not coplanar (a projective displacement needs 5 points
-# in general position). The corners are the features 4 * tag id + corner (sim_bridge/tags.py).
+# the coloured spheres: two AprilTag 36h11 plates (tags 0 and 1, 6 cm black squares) in front of the
+# palm, tilted 15 deg up and down about the tool's y axis, meeting in a ridge towards the cameras.
+# Two planes, so the 8 corners are not coplanar (a projective displacement needs 5 points in
+# general position). The corners are the features 4 * tag id + corner (sim_bridge/tags.py).
+# With the tracker's tag detector both tags are found in both images at the start and goal of
+# every task and at every trial pose (the calibrator's multi-angle protocol) around the starts of
+# bent_paper and bent_small; around bent_translate, bent_depth and bent_rotate a few trial poses
+# turn one tag too far away from a camera.
 # Schema: sim_bridge/scene.py.
 format: sim_bridge/scene/v1
 name: puma560_tags
@@ -17,8 +21,8 @@ tags:
   border_cells: 1
   list:
     # tag frames in the tool frame: z out of the tag, x = the tool's +y, y up the tag
-    - {id: 0, size: 0.05, position: [0.0493, 0.0, 0.0144], rpy: [1.22173, 0.0, 1.570796]}   # upper, faces 20 deg up
-    - {id: 1, size: 0.05, position: [0.0493, 0.0, -0.0444], rpy: [1.919862, 0.0, 1.570796]}  # lower, faces 20 deg down
+    - {id: 0, size: 0.06, position: [0.0553, 0.0, 0.0212], rpy: [1.308997, 0.0, 1.570796]}   # upper, faces 15 deg up
+    - {id: 1, size: 0.06, position: [0.0553, 0.0, -0.0512], rpy: [1.832596, 0.0, 1.570796]}  # lower, faces 15 deg down
 rig:
   baseline: 0.20
   vergence_deg: 20.0
