@@ -105,20 +105,21 @@ def _in_view(world: StereoArmWorld, q, margin_px: float) -> bool:
 
 
 def check_path(world: StereoArmWorld, start, goal, samples: int = 21, margin_px: float = 10.0,
-               max_cond: float = MAX_COND, cond_from: int = 0) -> str | None:
+               max_cond: float = MAX_COND, cond_from: int = 0, rank: int | None = None) -> str | None:
     """None if the straight joint path is admissible (see the module's docstring), else why not.
 
     ``cond_from``: the first sample whose condition number is checked (a ``hard-singular`` task
-    starts near a singularity on purpose).
+    starts near a singularity on purpose); ``rank``: :func:`image_rank` if already known.
     """
     start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
     lo, hi = _limit_range(world)
     path = [start + a * (goal - start) for a in np.linspace(0.0, 1.0, samples)]
     if any((q < lo).any() or (q > hi).any() for q in path):
         return 'near a joint limit'
-    if not all(_in_view(world, q, margin_px) for q in path):
+    ends_first = [path[0], path[-1], *path[1:-1]]           # most refused paths are refused at an end
+    if not all(_in_view(world, q, margin_px) for q in ends_first):
         return 'a marker leaves an image'
-    rank = image_rank(world)
+    rank = image_rank(world) if rank is None else rank
     for q in path[cond_from::2] + path[-1:]:       # every other sample, and the goal
         if image_condition(world, q, rank) > max_cond:
             return 'near a singularity'
@@ -144,19 +145,22 @@ def random_tasks(world: StereoArmWorld, count: int, seed: int = 0, settings: Stu
 
     Task k is drawn from its own stream (seed, scene name, k): start and goal uniform within the
     protocol's trial amplitudes around the acquisition's zero reference (where the markers are in
-    view), intersected with the limits less their margins, redrawn until the path is admissible and the image moves by at least ``min_motion_px``.
+    view), intersected with the limits less their margins, redrawn until the path is admissible and
+    the image moves by at least ``min_motion_px``.
     Raises RuntimeError if ``tries`` draws give no admissible task.
     """
     _, q0 = zero_reference(world, settings or StudySettings())
     amp = default_amplitudes(world.joint_kinds)
     lo, hi = _limit_range(world)
     low, high = np.maximum(q0 - amp, lo), np.minimum(q0 + amp, hi)      # uniform, no pile-up at a margin
+    rank = image_rank(world, settings)
     out = []
     for k in range(int(count)):
         rng = np.random.default_rng([int(seed), _scene_code(world), 5, k])
         for _ in range(tries):
             start, goal = (rng.uniform(low, high) for _ in range(2))
-            if _image_motion(world, start, goal) >= min_motion_px and check_path(world, start, goal) is None:
+            if _image_motion(world, start, goal) >= min_motion_px and \
+                    check_path(world, start, goal, rank=rank) is None:
                 out.append(StudyTask(f'random-{k}', 'random', tuple(map(float, start)), tuple(map(float, goal))))
                 break
         else:
