@@ -1,6 +1,6 @@
 """The study at scale: random tasks on every shipped scene, the paper's noise protocol, workers and wall time.
 
-Usage: python benchmarks/bench_study.py [--random 200] [--seeds 5] [--ratio-random 4] [--skip random acquisition ratio default]
+Usage: python benchmarks/bench_study.py [--random 200] [--seeds 5] [--scenes scene_puma ...] [--order random ...]
 
 Writes the 'study' section of BENCHMARKS.md, part by part (a part that finishes is kept if a later one is
 cut short):
@@ -56,7 +56,9 @@ def random_part(args, settings, publish) -> str:
     """One scene after the other, the table published after each (a cut run keeps the scenes done)."""
     results, sizes, seconds = [], [], 0.0
     text = ''
-    for scene in shipped_scenes():
+    scenes = [s for s in shipped_scenes() if not args.scenes or s.stem in args.scenes]
+    scenes.sort(key=lambda s: args.scenes.index(s.stem) if args.scenes else 0)
+    for scene in scenes:
         with StereoArmWorld(scene, render=False) as world:
             tasks = random_tasks(world, args.random, 0, settings)
             markers = world.n_markers
@@ -136,7 +138,10 @@ def main():
     parser.add_argument('--acq-gains', type=float, nargs='+', default=[4.0, 10.0])
     parser.add_argument('--ratio-random', type=int, default=4, help='random tasks of the --jobs study (part 3)')
     parser.add_argument('--jobs', type=int, default=None)
-    parser.add_argument('--skip', nargs='*', default=[], choices=('random', 'acquisition', 'ratio', 'default'))
+    parser.add_argument('--scenes', nargs='*', default=None,
+                        help='scene file stems of part 1, in this order (default: every shipped scene)')
+    parser.add_argument('--order', nargs='+', default=['acquisition', 'ratio', 'random', 'default'],
+                        choices=('random', 'acquisition', 'ratio', 'default'), help='the parts to run, in order')
     args = parser.parse_args()
     settings = StudySettings()
     command = 'python benchmarks/bench_study.py ' + ' '.join(sys.argv[1:])
@@ -147,12 +152,10 @@ def main():
         body = '\n'.join(parts + ([text] if text else [])) + f'\nBenchmark wall time so far {time.perf_counter() - t0:.0f} s.'
         write_section('study', TITLE, body, command=command)
 
-    steps = [('acquisition', lambda: acquisition_part(args)), ('ratio', lambda: ratio_part(args, settings)),
-             ('random', lambda: random_part(args, settings, publish)), ('default', default_part)]
-    for name, step in steps:
-        if name in args.skip:
-            continue
-        parts.append(step())
+    steps = {'acquisition': lambda: acquisition_part(args), 'ratio': lambda: ratio_part(args, settings),
+             'random': lambda: random_part(args, settings, publish), 'default': default_part}
+    for name in args.order:
+        parts.append(steps[name]())
         publish()
         print(parts[-1], flush=True)
 

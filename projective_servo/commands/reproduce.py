@@ -90,43 +90,40 @@ def _check(args):
             raise InputError(f'--scene: no scene file {scene}')
 
 
-def _scene_tasks(world, args, settings):
-    """The tasks of one scene: named (checked against the scene, which names what is missing), hard, random."""
-    from sim_bridge.study.tasks import default_named_tasks, hard_tasks, named_tasks, random_tasks
-
+def _check_scene(world, args):
+    """The named tasks and marker counts against one scene (which names what is missing)."""
     from ..errors import InputError
     names = world.scene.task_names
     for value in [*(args.task or ()), *([args.zero_task] if args.zero_task else [])]:
         if value not in names:
             raise InputError(f'--task/--zero-task: no task {value!r} in scene {world.scene.name!r}; tasks: {names}')
-    too_many = [m for m in args.markers if m > len(world.scene.markers)]
+    too_many = [m for m in args.markers if m > world.n_markers]        # a tag scene's markers are tag corners
     if too_many:
-        raise InputError(f'--markers: {too_many} exceed the {len(world.scene.markers)} markers of scene '
+        raise InputError(f'--markers: {too_many} exceed the {world.n_markers} markers of scene '
                          f'{world.scene.name!r}')
-    tasks = named_tasks(world, args.task) if args.task else default_named_tasks(world)
-    if not args.no_hard:
-        tasks += [t for t in hard_tasks(world, settings) if t.name not in {u.name for u in tasks}]
-    try:
-        return tasks + random_tasks(world, args.random, args.task_seed, settings)
-    except RuntimeError as exc:
-        raise InputError(f'--random: {exc}') from None
 
 
 def _cases(args, methods, settings):
+    """Every case; the scenes' tasks (hard and random ones take seconds each) chosen on the workers."""
     from sim_bridge.study import Case
+    from sim_bridge.study.runner import map_jobs, tasks_job
     from sim_bridge.study.tasks import shipped_scenes
     from sim_bridge.world import StereoArmWorld
-    cases = []
-    for scene in args.scene or shipped_scenes():
-        scene = str(Path(scene).resolve())
+
+    from ..errors import InputError
+    scenes = [str(Path(scene).resolve()) for scene in args.scene or shipped_scenes()]
+    for scene in scenes:
         with StereoArmWorld(scene, render=False) as world:
-            tasks = _scene_tasks(world, args, settings)
-        for noise in args.noise:
-            for task in tasks:
-                for sigma in args.sigma:
-                    for seed in range(args.seeds):
-                        for m in args.markers:
-                            cases.append(Case(scene, task, float(sigma), int(m), seed, noise, methods, settings))
+            _check_scene(world, args)
+    found = map_jobs(tasks_job, [(scene, args.task, not args.no_hard, args.random, args.task_seed, settings)
+                                 for scene in scenes], args.jobs, args.scheduler)
+    cases = []
+    for scene, tasks in zip(scenes, found):
+        if isinstance(tasks, Exception):
+            raise InputError(f'--random: {tasks}')
+        cases += [Case(scene, task, float(sigma), int(m), seed, noise, methods, settings)
+                  for noise in args.noise for task in tasks for sigma in args.sigma for seed in range(args.seeds)
+                  for m in args.markers]
     return cases
 
 

@@ -27,8 +27,8 @@ from projective_servo.errors import InputError
 from ..world import StereoArmWorld
 from .core import RunResult, StudySettings, StudyTask, learn_model, method_names, run_case
 
-__all__ = ['Case', 'DaskMissingError', 'Progress', 'default_jobs', 'execute', 'model_keys', 'require_dask', 'run_cases',
-           'run_study']
+__all__ = ['Case', 'DaskMissingError', 'Progress', 'default_jobs', 'execute', 'map_jobs', 'model_keys', 'require_dask',
+           'run_cases', 'run_study', 'tasks_job']
 
 
 class DaskMissingError(InputError):
@@ -83,6 +83,17 @@ def learn_job(scene: str, protocol: str, sigma: float, seed: int, settings: Stud
     """(model or None, info) of one acquisition and calibration (a worker's job)."""
     with _one_thread():
         return learn_model(_world(scene), protocol, sigma, seed, settings)
+
+
+def tasks_job(scene: str, *args):
+    """:func:`sim_bridge.study.tasks.study_tasks` of one scene (a worker's job); an error is returned, not raised,
+    so that it reaches the caller as it is."""
+    from .tasks import study_tasks
+    with _one_thread():
+        try:
+            return study_tasks(_world(scene), *args)
+        except (InputError, RuntimeError) as exc:
+            return exc
 
 
 def case_job(case: Case, models: dict) -> list[RunResult]:
@@ -222,6 +233,13 @@ def execute(fn, calls, submit=None, as_completed=None, progress=None, weigh=None
         if progress is not None:
             progress.update(*weigh(out[i]))
     return out
+
+
+def map_jobs(fn, calls, jobs: int | None = None, scheduler: str | None = None) -> list:
+    """``[fn(*args) for args in calls]`` on the chosen workers (see :func:`run_cases`), in the order of ``calls``."""
+    jobs = default_jobs() if jobs is None else int(jobs)
+    with _executor(min(jobs, max(1, len(calls))), scheduler) as (submit, completed):
+        return execute(fn, list(calls), submit, completed)
 
 
 def model_keys(cases) -> list:

@@ -31,7 +31,8 @@ from ..world import StereoArmWorld
 from .core import StudySettings, StudyTask, run_case, zero_reference
 
 __all__ = ['DEFAULT_TASK', 'HARD_FAMILIES', 'LIMIT_MARGIN', 'MAX_COND', 'check_path', 'default_named_tasks',
-           'hard_tasks', 'image_condition', 'image_rank', 'named_tasks', 'random_tasks', 'shipped_scenes']
+           'hard_tasks', 'image_condition', 'image_rank', 'named_tasks', 'random_tasks', 'shipped_scenes',
+           'study_tasks']
 
 #: The paper-like task of the PUMA scene (its stretched ``paper`` task straddles the elbow singularity).
 DEFAULT_TASK = 'bent_paper'
@@ -283,3 +284,13 @@ def hard_tasks(world: StereoArmWorld, settings: StudySettings | None = None) -> 
         found = [_largest_admissible(world, starts, _rotations(world, axis), 'hard-rotation', 'hard-rotation'),
                  _largest_admissible(world, starts, _depths(world, axis), 'hard-depth', 'hard-depth')] + found
     return [t for t in found if t is not None] + _minimum_tasks(world, settings)
+
+
+def study_tasks(world: StereoArmWorld, names=None, hard: bool = True, random: int = 0, task_seed: int = 0,
+                settings: StudySettings | None = None) -> list[StudyTask]:
+    """A scene's tasks for a study: ``names`` (default :func:`default_named_tasks`), the hard cases, then
+    ``random`` random tasks. Raises SceneError for an unknown name, RuntimeError if no random task is found."""
+    tasks = named_tasks(world, names) if names else default_named_tasks(world)
+    if hard:
+        tasks += [t for t in hard_tasks(world, settings) if t.name not in {u.name for u in tasks}]
+    return tasks + random_tasks(world, random, task_seed, settings)
