@@ -2,10 +2,12 @@
 
     ros2 launch projective_servo sim_suite.launch.py task:=bent_paper record:=true bag:=run1
     ros2 launch projective_servo sim_suite.launch.py scene:=/path/scene_kuka.yaml task:=sweep record:=false
+    ros2 launch projective_servo sim_suite.launch.py markers:=tags stamp_jitter:=0.01 drop_rate:=0.05
 
 The same graph ``projective-servo demo`` starts (README), without the driver: call the services
-yourself (``/calibrator/acquire``, ``/servo/capture_goal``, ``/servo/start``). Every node but the
-simulator runs on its ``/clock`` (``use_sim_time``). The calibrator and the servo take the scene's
+yourself (``/calibrator/acquire``, ``/servo/capture_goal``, ``/servo/start``). The tracker, the
+calibrator and the servo run on the simulator's ``/clock`` (``use_sim_time``); the recorder logs
+wall-clock receive times, as the demo's does. The calibrator and the servo take the scene's
 joint names; ``robot_profile`` adds a parameter file for both (joint types, limits, amplitudes).
 """
 from launch import LaunchDescription
@@ -15,6 +17,9 @@ from launch_ros.actions import Node
 
 from projective_servo.launching import NODE_MODULES, node_parameters
 
+#: markers:= -> the default scene
+SCENES = {'spheres': 'scene_puma.yaml', 'tags': 'scene_puma_tags.yaml'}
+
 
 def _node(executable: str, parameters: list, **kwargs) -> Node:
     return Node(package='projective_servo', executable=executable, name=NODE_MODULES[executable][1],
@@ -22,11 +27,13 @@ def _node(executable: str, parameters: list, **kwargs) -> Node:
 
 
 def _nodes(context):
+    from projective_servo.commands.demo import _tracker_detector
     from projective_servo.resources import config_file
     from sim_bridge.scene import load_scene
     from sim_bridge.world import StereoArmWorld
 
-    scene = LaunchConfiguration('scene').perform(context) or str(config_file('scene_puma.yaml'))
+    default_scene = SCENES[LaunchConfiguration('markers').perform(context)]
+    scene = LaunchConfiguration('scene').perform(context) or str(config_file(default_scene))
     task = LaunchConfiguration('task').perform(context)
     with StereoArmWorld(load_scene(scene), render=False) as world:
         world.task(task)                         # an unknown task fails here, naming the scene's tasks
@@ -38,7 +45,9 @@ def _nodes(context):
     nodes = [
         _node('sim_node', node_parameters('sim_node', {
             'scene': scene, 'start_task': task, 'mode': mode,
-            'pixel_noise_sigma': noise if mode == 'ideal_features' else 0.0})),
+            'pixel_noise_sigma': noise if mode == 'ideal_features' else 0.0,
+            'stamp_jitter': float(LaunchConfiguration('stamp_jitter').perform(context)),
+            'drop_rate': float(LaunchConfiguration('drop_rate').perform(context))})),
         _node('calibrator_node', node_parameters('calibrator_node', {
             **sim_time, 'joints': joints, 'model_path': LaunchConfiguration('model_path').perform(context)},
             [profile])),
@@ -47,22 +56,31 @@ def _nodes(context):
             'input_timeout': float(LaunchConfiguration('input_timeout').perform(context))}, [profile])),
     ]
     if mode == 'images':
-        nodes.append(_node('tracker_node', node_parameters('tracker_node', {**sim_time, 'pixel_noise_sigma': noise})))
+        nodes.append(_node('tracker_node', node_parameters('tracker_node', {
+            **sim_time, 'pixel_noise_sigma': noise, **_tracker_detector(scene)})))   # tags when the scene has them
     if LaunchConfiguration('record').perform(context) == 'true':
-        nodes.append(_node('recorder_node', node_parameters('recorder_node', {
-            **sim_time, 'output': LaunchConfiguration('bag').perform(context)})))
+        nodes.append(_node('recorder_node', node_parameters('recorder_node', {   # a wall-clock log, as the demo's
+            'use_sim_time': False, 'output': LaunchConfiguration('bag').perform(context)})))
     return nodes
 
 
 def generate_launch_description() -> LaunchDescription:
     return LaunchDescription([
+        DeclareLaunchArgument('markers', default_value='spheres', choices=sorted(SCENES),
+                              description='the default scene: coloured spheres (config/scene_puma.yaml) or '
+                                          'fiducial tags (config/scene_puma_tags.yaml)'),
         DeclareLaunchArgument('scene', default_value='',
-                              description='scene YAML (sim_bridge/scene.py); empty = config/scene_puma.yaml'),
+                              description='scene YAML (sim_bridge/scene.py); empty = the one of markers; the '
+                                          'tracker follows its spheres or its tags'),
         DeclareLaunchArgument('task', default_value='bent_paper',
                               description="the scene's task whose start is the initial configuration"),
         DeclareLaunchArgument('mode', default_value='images', choices=['images', 'ideal_features'],
                               description='rendered images and the tracker, or analytic features (no tracker)'),
         DeclareLaunchArgument('noise', default_value='0.0', description='pixel noise sigma on the features'),
+        DeclareLaunchArgument('stamp_jitter', default_value='0.0',
+                              description="half-width (s) of the uniform jitter of the right camera's stamps"),
+        DeclareLaunchArgument('drop_rate', default_value='0.0',
+                              description='probability that a camera frame is lost, per camera'),
         DeclareLaunchArgument('robot_profile', default_value='',
                               description='extra parameter file for the calibrator and the servo (empty = none)'),
         DeclareLaunchArgument('model_path', default_value='MODEL.yaml',

@@ -152,6 +152,8 @@ def test_launch_runs_for_every_choice(path, monkeypatch):
             assert not unknown, f'{exe}: {sorted(unknown)} are not parameters of config/{exe}.yaml'
             if exe != 'sim_node':
                 assert any('use_sim_time' in o for o in overrides), f'{exe}: use_sim_time not set'
+            if exe in ('tracker_node', 'calibrator_node', 'servo_node') and 'sim_node' in executables:
+                assert overrides[-1]['use_sim_time'] is True, f'{exe}: not on the simulated /clock'
         seen.update(executables)
     assert {'tracker_node', 'calibrator_node', 'servo_node', 'recorder_node'} <= seen
 
@@ -174,6 +176,13 @@ def test_sim_suite_takes_the_scene_joints_and_sim_time(monkeypatch):
     assert calibrator['joints'][0] == 'lbr_iiwa_joint_1'
     ideal = _nodes_for(REPO / 'launch' / 'sim_suite.launch.py', monkeypatch, mode='ideal_features', noise='0.5')
     assert 'tracker_node' not in ideal and ideal['sim_node']['parameters'][-1]['pixel_noise_sigma'] == 0.5
+    tags = _nodes_for(REPO / 'launch' / 'sim_suite.launch.py', monkeypatch, markers='tags', stamp_jitter='0.01',
+                      drop_rate='0.05')
+    sim = tags['sim_node']['parameters'][-1]
+    assert sim['scene'].endswith('scene_puma_tags.yaml') and (sim['stamp_jitter'], sim['drop_rate']) == (0.01, 0.05)
+    tracker = tags['tracker_node']['parameters'][-1]
+    assert tracker['detector'] == 'tags' and tracker['tag_family'] == 'apriltag_36h11' and tracker['tag_ids']
+    assert 'detector' not in nodes['tracker_node']['parameters'][-1]              # the KUKA scene's spheres
 
 
 def test_sim_suite_refuses_an_unknown_task(monkeypatch):
