@@ -10,6 +10,7 @@ node's (:func:`projective_servo.calibration.calibrate`); the model file gets the
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -34,16 +35,20 @@ def add_arguments(parser) -> None:
     parser.add_argument('--quiet', action='store_true', help='no progress messages')
 
 
-def _bag_observations(path, frames_per_pose):
+def _bag_observations(path, frames_per_pose, say):
     """The acquisition's observations of a recorded run, with the recorded marker ids.
 
     The extraction's feature columns are the markers of ``run.features.ids`` (the ids the tracker
-    published), so those are the observations' (and the model's) ``marker_ids``.
+    published), so those are the observations' (and the model's) ``marker_ids``. A damaged or
+    partial bag is said, with what it lacks, before its views are used.
     """
     import dataclasses
 
     from ..bag.extract import acquisition_observations, load_run
     run = load_run(path)
+    if run.bag is not None and run.bag.state != 'finished':
+        for problem in run.bag.problems:
+            say(f'warning: the bag is {run.bag.state}: {problem}')
     obs = acquisition_observations(run, frames_per_pose=frames_per_pose)
     return dataclasses.replace(obs, marker_ids=[int(i) for i in run.features.ids])
 
@@ -59,13 +64,15 @@ def run(args) -> int:
     if args.observations is not None:
         obs = Observations.load(args.observations)
     else:
-        obs = _bag_observations(args.bag, args.frames_per_pose)
+        obs = _bag_observations(args.bag, args.frames_per_pose, lambda m: print(f'calibrate: {m}', file=sys.stderr))
     if args.save_observations is not None:
         obs.save(args.save_observations)
     say(f'{obs.n_views} views, {obs.n_markers} markers, joints {obs.joint_names}')
     result = calibrate(obs, rng=np.random.default_rng(args.seed), log=say)
     result.model.save(args.out)
     q = result.model.quality
+    for warning in q.get('warnings', []) if args.quiet else ():   # (else logged by the calibration)
+        print(f'calibrate: warning: {warning}', file=sys.stderr)
     worst = {name: round(v['max_abs_difference'], 4) for name, v in q['joint_angles'].items()}
     say(f'wrote {args.out}: reprojection RMS {q["rms_px"]:.3f} px over {q["views"]} views in {q["seconds"]:.2f} s; '
         f'max |estimated - encoder| per joint {json.dumps(worst)}')

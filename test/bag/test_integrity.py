@@ -212,3 +212,12 @@ def test_analyze_reports_damage_and_analyses_what_is_intact(small_chunk_run, tmp
     assert summary['acquisition']['views'] == small_chunk_run.observations.n_views
     assert summary['calibration']['rms_px'] < 1.0
     assert summary['servo']['commands'] == small_chunk_run.commands
+
+
+def test_calibrate_from_a_cut_bag_says_so(small_chunk_run, tmp_path, capsys):
+    import shutil
+    bag = tmp_path / 'cut'
+    shutil.copytree(small_chunk_run.path, bag)
+    os.truncate(bag / 'bag_0.mcap', (bag / 'bag_0.mcap').stat().st_size // 2)
+    assert cli(['calibrate', '--bag', str(bag), '--out', str(tmp_path / 'MODEL.yaml'), '--quiet']) == 0
+    assert 'warning: the bag is partial: messages missing' in capsys.readouterr().err
