@@ -38,7 +38,10 @@ METHODS_NOTE = (
     'trust region on the joint step (Jagersand et al. 1997); `projective-paper` / `projective-multi` = the '
     'projective servo with the model learned from the paper\'s 7 views / the 25 multi-angle views. Success = '
     'converged with every joint within 5 per-frame Cramer-Rao bounds of the goal (for a 7-joint arm: the part of '
-    'the joint error the images see).')
+    'the joint error the images see). On the 7-joint scenes (KUKA iiwa; the prismatic arm, whose images see '
+    '5 directions) `ServoController` halts with `halted_singularity` within its first frames even with the exact '
+    'Jacobian: it takes cond(J) over all n singular values, infinite for an arm with more joints than the images '
+    'constrain (the servo core, issue 13); the Broyden estimates are full rank through their noise, so they run.')
 
 
 def _same(a, b) -> bool:
@@ -90,9 +93,19 @@ def acquisition_part(args) -> str:
     for k, gain in enumerate(args.acq_gains):
         results = everything[k * per_gain:(k + 1) * per_gain]
         it = sorted(r.iterations for r in results if r.converged)
+        rows = dq20_rows(results)
+        spread = {m: max(max(r['dq20_deg']) for r in rows if r['method'] == m) for m in methods}
         parts.append(f'### Noise in the acquisition only, `bent_paper`, gain {gain:g}/s ({gain * 0.05:g} per '
                      f'frame), {args.seeds} seeds\n\nMedian iterations to converge (0.05 px): '
-                     f'{it[len(it) // 2] if it else "-"}.\n\n' + dq20_table(dq20_rows(results)))
+                     f'{it[len(it) // 2] if it else "-"}. Largest median |dq| after 20 iterations over joints, '
+                     f'noise levels and marker counts: '
+                     + ', '.join(f'{m} {v:.4f} deg' for m, v in spread.items()) + '.\n\n' + dq20_table(rows))
+    parts.append('With exact servo images and an exact goal image, the servo\'s fixed point is the goal itself '
+                 'whatever the Jacobian: the learned model only shapes the path. So |dq| after 20 iterations '
+                 'measures how far the (nearly exponential) decay has got, the same for the exact and the learned '
+                 'Jacobians, and falls to the convergence tolerance once the gain brings the servo there within 20 '
+                 'iterations. The paper\'s nonzero figures at 0.1 px therefore need noise in the servo frames '
+                 'too (the `loop` protocol, whose final errors are those of the reproduction study above).\n')
     return '\n'.join(parts)
 
 
