@@ -188,3 +188,15 @@ def test_write_atomic_keeps_the_mode(tmp_path):
     finally:
         os.umask(mask)
     assert stat.S_IMODE((tmp_path / 'fresh.yaml').stat().st_mode) == 0o640  # 0666 & ~umask
+
+
+def test_damage_outside_the_chunks_is_found_and_repaired_without_loss(tmp_path):
+    from projective_servo.bag import BagReader, repair_bag
+    _flip_middle(_bag(tmp_path / 'bag'))           # the middle of this file is a message index
+    info = bag_info(tmp_path / 'bag')
+    assert info.state == 'damaged' and not info.damage and info.crc_problems
+    assert 'every chunk is intact' in info.crc_problems[0]
+    report = repair_bag(tmp_path / 'bag')
+    assert report.messages_recovered == 600 and report.messages_lost == 0
+    assert bag_info(tmp_path / 'bag').state == 'finished'
+    assert sum(1 for _m in BagReader(tmp_path / 'bag').raw_messages()) == 600
