@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 import shutil
 import signal
+import struct
 
 import pytest
 import yaml
@@ -106,18 +107,30 @@ def _count_messages(path, chunk_index) -> int:
     return sum(isinstance(r, Message) for r in breakup_chunk(chunk))
 
 
-def test_corrupt_chunk_stops_the_scan_not_the_reader(tmp_path):
+def test_a_corrupt_chunk_of_a_killed_recording_is_skipped_not_the_rest(tmp_path):
     bag = tmp_path / 'corrupt'
     payloads = _killed_bag(bag, n=200)
     path = bag / 'corrupt_0.mcap'
-    with open(path, 'rb') as fh:
-        data = bytearray(fh.read())
-    data[len(data) // 2] ^= 0xFF  # flip a byte in the middle of the data
+    data = bytearray(path.read_bytes())
+    chunks, pos = [], 8
+    while pos + 9 <= len(data):  # the top-level records: (opcode, length) headers
+        opcode, length = struct.unpack_from('<BQ', data, pos)
+        if opcode == 0x06:
+            chunks.append((pos, length))
+        pos += 9 + length
+    start, length = chunks[2]
+    data[start + 9 + length - 20] ^= 0xFF  # flip a byte in the third chunk's compressed records
     path.write_bytes(bytes(data))
     reader = BagReader(bag)
-    got = [m.data for m in reader.raw_messages()]
-    assert got == payloads[:len(got)] and len(got) < 200
-    assert any('corrupt' in p or 'no summary' in p for p in reader.info.problems)
+    got = [bytes(m.data) for m in reader.raw_messages()]
+    kept = set(got)
+    payloads = [bytes(p) for p in payloads]
+    assert len(got) < 200 and got == [p for p in payloads if p in kept]   # in order, only intact ones
+    assert [d.index for d in reader.info.damage] == [2]   # that chunk is skipped, the ones after it read
+    lost = reader.info.damage[0]
+    assert lost.counted and lost.messages == (lost.end_ns - lost.start_ns) // 1000 + 1   # one message per us
+    assert payloads.index(got[-1]) > (lost.end_ns - T0) // 1000   # chunks after the damaged one were read
+    assert any('is damaged' in p for p in reader.info.problems)
 
 
 def test_bad_input_gives_clear_errors(tmp_path):
