@@ -184,3 +184,10 @@ def test_servo_window_from_status_or_nonzero_commands():
     assert [t for t in times if start <= t <= end] == [30, 40, 50]  # the stretch and how it ended
     with pytest.raises(BagError, match='every command'):
         servo_window(_commands_run(times, [[0.0]] * 7))
+
+
+@pytest.mark.parametrize('frames', [0, -1, 2.5, True])
+def test_frames_per_pose_must_be_a_whole_number_of_frames(recorded, frames):
+    from projective_servo.errors import InputError
+    with pytest.raises(InputError, match='frames_per_pose must be a whole number >= 1'):
+        acquisition_observations(load_run(recorded.path), frames_per_pose=frames)
