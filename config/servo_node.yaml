@@ -1,12 +1,14 @@
 # Parameters of the visual servo (executable servo_node, node servo); see projective_servo/nodes/servo_node.py.
-#   ros2 run projective_servo servo_node --ros-args --params-file config/servo_node.yaml
+#   ros2 run projective_servo servo_node --ros-args --params-file config/servo_node.yaml \
+#       --params-file config/robots/puma560.yaml
 # Every value is the declared default (projective_servo.servo.ServoConfig, ServoNodeSettings) except
-# those marked "override", listed in servo_node.CONFIG_OVERRIDES: the joint limits below are the
-# PUMA-like arm's of config/scene_puma.yaml (rad), given as parameters: the servo never reads a
-# robot description. "None" is [] for a list, '' for a string, 0 for a number.
+# those marked "override", listed in servo_node.CONFIG_OVERRIDES. What the servo knows of the arm
+# (robot_name, joints, velocity_limits, acceleration_limits, position_limits_lower,
+# position_limits_upper) comes from the robot profile, the second parameter file (config/robots/,
+# projective_servo/robot.py): the servo never reads a robot description.
+# "None" is [] for a list, '' for a string, 0 for a number.
 servo:
   ros__parameters:
-    joints: [joint1, joint2, joint3, joint4, joint5, joint6]   # command order (= the velocity controller's)
     markers: []                    # ids to servo on (the paper: [0, 1, 2], one face); [] = all
     model_path: ''                 # MODEL.yaml; empty = wait for /projective_model
     # the law (eq. 47): qdot = -lambda J^+ (s - s*), damped least squares
@@ -19,19 +21,12 @@ servo:
     singular_threshold: 0.002      # damping starts when sigma_min < this x sigma_max
     max_damping: 0.005             # damping at an exact singularity, x sigma_max
     # safety
-    # override: the PUMA 560's joint speeds (rad/s) instead of 1.0 for every joint
-    velocity_limits: [1.7453, 1.6581, 1.7453, 2.618, 2.2689, 1.9199]
-    # override: the PUMA-like arm's joint limits (rad) instead of none ([])
-    position_limits_lower: [-2.792527, -0.785398, -3.926991, -1.919862, -1.745329, -4.642576]
-    position_limits_upper: [2.792527, 3.926991, 0.785398, 2.967060, 1.745329, 4.642576]   # override: likewise
     limit_slow_margin: [0.1]       # rad: slow down toward a limit from this distance ...
     limit_halt_margin: [0.02]      # ... and halt at this one
     singularity_slow_threshold: 300.0    # cond(J) (px/rad): slow down toward higher cond above this ...
     singularity_halt_threshold: 3000.0   # ... and halt at this one
     # override: the fraction of velocity_limits the servo uses, 0.25 instead of 1: no overshoot on the default task
     velocity_scale: 0.25
-    # override: the PUMA-like arm's joint accelerations (rad/s^2) instead of none ([]): a smooth start and stop
-    acceleration_limits: [5.0]
     latency_compensation: true     # servo on s + m(q_now) - m(q at the image stamp) (doc/latency_compensation.md)
     # override: s on this node's clock (simulated time with use_sim_time); holds on a loaded 2-core machine
     input_timeout: 0.5

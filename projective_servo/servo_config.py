@@ -18,6 +18,7 @@ import numpy as np
 
 from .control import AdaptiveGain, JacobianMode
 from .errors import InputError
+from .robot import acceleration_limits_setting, joints_setting, position_limit_setting, velocity_limits_setting
 from .settings import setting
 
 __all__ = ['ServoConfig', 'ServoConfigError', 'minimum_markers']
@@ -120,10 +121,7 @@ class ServoConfig:
     """
 
     # one declaration per setting: the node's parameter, its description and range (projective_servo.settings)
-    joints: tuple = setting(description='joint names, in the order of the command (as the '
-                            'JointGroupVelocityController); the model must have exactly these joints',
-                            kind='str[]', read_only=True,
-                            ros_default=('joint1', 'joint2', 'joint3', 'joint4', 'joint5', 'joint6'))
+    joints: tuple = joints_setting(required=True)   # the robot profile's (projective_servo.robot)
     markers: tuple | None = setting(None, 'marker ids to servo on (the paper: 3 on one face); [] = every marker '
                                     'of the goal and model', kind='int[]', range=(0, 2 ** 32 - 1))
     gain: float = setting(4.0, 'constant gain lambda of qdot = -lambda J^+ (s - s*) (eq. 47), 1/s', range=(1e-6, 1e3))
@@ -139,16 +137,9 @@ class ServoConfig:
                                         'sigma_max', range=(1e-9, 1.0))
     max_damping: float = setting(0.005, 'damped least squares: damping at an exact singularity, x sigma_max',
                                  range=(1e-9, 1.0))
-    velocity_limits: tuple | None = setting((1.0,), 'per-joint |qdot| limits, rad/s or m/s (one value for all '
-                                            'joints or one per joint; .inf = none for that joint, [] = none); the '
-                                            'whole vector is scaled to respect them', kind='float[]',
-                                            range=(1e-9, math.inf), optional=True)
-    position_lower: tuple | None = setting(None, 'lower joint limits, rad or m (one value or one per joint; -.inf = '
-                                           'none for that joint; [] = none, with position_limits_upper [])',
-                                           kind='float[]', name='position_limits_lower')
-    position_upper: tuple | None = setting(None, 'upper joint limits, rad or m (one value or one per joint; .inf = '
-                                           'none for that joint; [] = none, with position_limits_lower [])',
-                                           kind='float[]', name='position_limits_upper')
+    velocity_limits: tuple | None = velocity_limits_setting()
+    position_lower: tuple | None = position_limit_setting('lower')
+    position_upper: tuple | None = position_limit_setting('upper')
     limit_slow_margin: tuple | float = setting((0.1,), 'within this distance of a limit, motion toward it is slowed '
                                                '(rad or m; one value or one per joint)', range=(1e-9, math.inf))
     limit_halt_margin: tuple | float = setting((0.02,), 'within this distance of a limit, motion toward it halts '
@@ -161,11 +152,7 @@ class ServoConfig:
     velocity_scale: float = setting(1.0, 'the fraction of velocity_limits the servo uses (MoveIt Servo\'s velocity '
                                     'scaling, apart from the hardware limits; config/servo_node.yaml: 0.25, what '
                                     'keeps the default task free of overshoot)', range=(1e-6, 1.0))
-    acceleration_limits: tuple | None = setting(None, 'per-joint |d qdot/dt| limits, rad/s^2 or m/s^2 (one value or '
-                                                'one per joint; .inf = none for that joint, [] = none): a smooth '
-                                                'start, and a ramp down on stop, pause, convergence, stall or a '
-                                                'singularity halt', kind='float[]', range=(1e-9, math.inf),
-                                                optional=True)
+    acceleration_limits: tuple | None = acceleration_limits_setting()
     latency_compensation: bool = setting(True, 'servo on the features predicted at the command time, s + m(q_now) '
                                          '- m(q at the image stamp), from the model and the joint-state history')
     input_timeout: float = setting(0.1, 'halt when the latest feature frame or joint state is older than this (s, '

@@ -13,7 +13,9 @@ which pose to command next; the calibrator node is a thin shell around it. For e
 3. averages the next ``frames_per_pose`` feature frames stamped after the arm settled (a marker
    is kept when seen in at least half of them) and the joint readings meanwhile,
 
-and fails with a message naming the pose when a pose takes longer than ``pose_timeout``.
+and fails with a message naming the pose when a pose takes longer than ``pose_timeout``. Given a
+:class:`~projective_servo.calibration.trials.TrialPlan`, the poses come from it and each view is
+judged by it: a view that lost a marker is dropped and the plan revises the poses that follow.
 """
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ import numpy as np
 from ..errors import CalibrationError
 from ..features import StereoFeatures
 from ..observations import Observations
+from .trials import TrialPlan
 
 __all__ = ['Acquisition', 'AcquisitionSettings']
 
@@ -61,10 +64,12 @@ class Acquisition:
         Start time (caller's clock, seconds).
     """
 
-    def __init__(self, joints, zero_reference, poses, settings: AcquisitionSettings, now: float):
+    def __init__(self, joints, zero_reference, poses, settings: AcquisitionSettings, now: float,
+                 plan: TrialPlan | None = None):
         self.joints = list(joints)
         self.zero_reference = np.asarray(zero_reference, dtype=float)
-        self.poses = np.atleast_2d(np.asarray(poses, dtype=float))
+        self.plan = plan
+        self.poses = np.atleast_2d(np.asarray(plan.poses if plan is not None else poses, dtype=float))
         self.settings = settings
         self.index = 0
         self.phase = 'moving'
@@ -175,7 +180,15 @@ class Acquisition:
             return out
 
         q = np.mean(self._current.q, axis=0) if self._current.q else self.command.copy()
-        self.views.append((q, mean(left), mean(right)))
+        view = (q, mean(left), mean(right))
+        kept = True
+        if self.plan is not None:       # trial motions grown while the markers stay in view
+            kept, reason = self.plan.judge(self.index, view[1], view[2])
+            if not kept:
+                self.warnings.append(f'pose {self.index + 1}: {reason}')
+                self.poses = self.plan.poses
+        if kept:
+            self.views.append(view)
         self.index += 1
         self._current = _View()
         self._settled_count = 0

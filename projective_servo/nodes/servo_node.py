@@ -80,6 +80,7 @@ from ..errors import ProjectiveServoError
 from ..goal import GoalCapture
 from ..latency import JointHistory
 from ..model import ProjectiveModel
+from ..robot import robot_name_setting
 from ..servo import ServoConfig, ServoController, ServoState
 from ..settings import setting
 from .conversions import features_from_msg, stamp_to_sec, status_msg
@@ -115,6 +116,7 @@ INF = float('inf')
 class ServoNodeSettings:
     """The node's own settings; the controller's are :class:`~projective_servo.servo.ServoConfig`'s."""
 
+    robot_name: str = robot_name_setting()
     model_path: str = setting('', 'MODEL.yaml to load at start-up; empty = wait for /projective_model',
                               read_only=True)
     goal_frames: int = setting(10, 'frames averaged by ~/capture_goal', range=(1, 10000))
@@ -131,11 +133,6 @@ class ServoNodeSettings:
 SETTINGS = (ServoConfig, ServoNodeSettings)
 #: values of config/servo_node.yaml that differ from the declared defaults on purpose, and why
 CONFIG_OVERRIDES = {
-    'velocity_limits': "the simulated PUMA 560's joint speeds (config/scene_puma.yaml)",
-    'position_limits_lower': "the simulated arm's joint limits",
-    'position_limits_upper': "the simulated arm's joint limits",
-    'acceleration_limits': "the simulated arm's: 5 rad/s^2, a smooth start and stop at no cost in overshoot "
-                           '(measured with the default velocity_scale, doc/latency_compensation.md)',
     'velocity_scale': 'what keeps the default task free of overshoot on the live graph, measured '
                       '(doc/latency_compensation.md); 1 in the Python API, the law as the paper runs it',
     'input_timeout': 'what a loaded 2-core machine does not trip while a stopped camera still halts within it '
