@@ -49,9 +49,11 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from .. import topics
 from ..calibration import calibrate, default_amplitudes, trial_poses
 from ..calibration.acquisition import Acquisition, AcquisitionSettings
+from ..calibration.trials import TrialPlan
 from ..errors import InputError, ProjectiveServoError
-from ..joints import JOINT_TYPES
 from ..model import ProjectiveModel
+from ..robot import (RobotProfile, acceleration_limits_setting, joint_types_setting, joints_setting,
+                     position_limit_setting, robot_name_setting, trial_move_duration, velocity_limits_setting)
 from ..settings import default_of, setting
 from .conversions import features_from_msg, stamp_to_sec, status_msg
 from .parameters import NodeParameters
@@ -76,13 +78,27 @@ class CalibratorSettings:
     """The calibrator's settings (each one ROS parameter; see projective_servo.settings); the pose
     settling defaults are :class:`~projective_servo.calibration.acquisition.AcquisitionSettings`'."""
 
-    joints: tuple = setting(('joint1', 'joint2', 'joint3', 'joint4', 'joint5', 'joint6'), 'joint names (as on '
-                            '/joint_states and the trajectory controller), in model order', read_only=True)
-    joint_types: tuple = setting((), "type per joint, 'revolute' or 'prismatic'; [] = all revolute", kind='str[]')
+    # what the calibrator knows of the arm: the robot profile's (projective_servo.robot, config/robots/)
+    robot_name: str = robot_name_setting()
+    joints: tuple = joints_setting()
+    joint_types: tuple = joint_types_setting()
+    velocity_limits: tuple | None = velocity_limits_setting()
+    acceleration_limits: tuple | None = acceleration_limits_setting()
+    position_lower: tuple | None = position_limit_setting('lower')
+    position_upper: tuple | None = position_limit_setting('upper')
     zero_reference: tuple = setting((), 'the zero reference q0 (rad or m, one per joint); [] = where the arm is at '
                                     '~/acquire', kind='float[]')
-    amplitudes: tuple = setting((), "trial amplitude per joint (rad or m); [] = the paper's 30, 20, 30, 40, 60, 60 "
-                                'deg (30 deg beyond, 0.1 m for prismatic joints)', kind='float[]')
+    amplitudes: tuple = setting((), "largest trial motion per joint (rad or m; the robot profile's); [] = the "
+                                "paper's 30, 20, 30, 40, 60, 60 deg (30 deg beyond, 0.1 m for prismatic joints)",
+                                kind='float[]')
+    adaptive_amplitudes: bool = setting(True, 'grow each trial motion up to its amplitude while every marker stays '
+                                        'in both images (projective_servo.calibration.trials); false = visit the '
+                                        'amplitudes as given')
+    image_size: tuple = setting((), 'width and height of the images (px), for border_margin_px; [] = unknown: a '
+                                'trial motion stops growing only when a marker is lost', kind='int[]',
+                                range=(1, 100000))
+    border_margin_px: float = setting(10.0, 'a marker closer than this to the image border stops a trial motion '
+                                      'from growing (with image_size)', range=(0.0, 10000.0))
     fractions: tuple = setting((1.0,), "multiples of the amplitude visited per joint: [1.0] = the paper's protocol, "
                                'e.g. [-1.0, -0.5, 0.5, 1.0] = the multi-angle protocol')
     return_to_zero: bool = setting(True, 'go back to the zero reference (and measure it) after each joint')
@@ -94,7 +110,9 @@ class CalibratorSettings:
                                   '/joint_states has velocities) ...', range=(1e-9, 10.0))
     settle_samples: int = setting(_acquisition('settle_samples'), '... in this many consecutive joint states',
                                   range=(1, 10000))
-    move_duration: float = setting(2.0, 'time_from_start of each trajectory point (s)', range=(0.01, 600.0))
+    move_duration: float | None = setting(None, 'time_from_start of each trial motion (s); 0 = timed from its '
+                                          'distance and the velocity_limits and acceleration_limits',
+                                          kind='float', range=(0.01, 600.0))
     pose_timeout: float = setting(_acquisition('pose_timeout'), 'a pose not measured within this (s, wall clock) '
                                   'fails the acquisition', range=(0.1, 3600.0))
     model_path: str = setting('', 'MODEL.yaml written after each successful acquisition and loaded at start-up; '
@@ -106,18 +124,28 @@ class CalibratorSettings:
         n = len(self.joints)
         if n == 0:
             raise InputError('joints: at least one joint is needed')
-        if self.joint_types and (len(self.joint_types) != n or any(t not in JOINT_TYPES for t in self.joint_types)):
-            raise InputError(f'joint_types: expected {n} of {JOINT_TYPES}, got {list(self.joint_types)}')
-        for key in ('zero_reference', 'amplitudes', 'fractions'):
+        self.profile()      # joints, types, limits and amplitudes checked together, naming the profile
+        for key in ('zero_reference', 'fractions'):
             v = getattr(self, key)
             if not np.isfinite(v).all():
                 raise InputError(f'{key}: expected a list of finite numbers, got {list(v)}')
-            if key != 'fractions' and v and len(v) != n:
-                raise InputError(f'{key}: expected {n} values (one per joint) or an empty list, got {list(v)}')
-        if any(a == 0 for a in self.amplitudes):
-            raise InputError('amplitudes: a trial amplitude of 0 would not move the joint')
+        if self.zero_reference and len(self.zero_reference) != n:
+            raise InputError(f'zero_reference: expected {n} values (one per joint) or an empty list, '
+                             f'got {list(self.zero_reference)}')
+        if self.amplitudes and len(self.amplitudes) != n:
+            raise InputError(f'amplitudes: expected {n} values (one per joint) or an empty list, '
+                             f'got {list(self.amplitudes)}')
         if not self.fractions or any(f == 0 for f in self.fractions):
             raise InputError(f'fractions: expected non-zero values, got {list(self.fractions)}')
+        if self.image_size and len(self.image_size) != 2:
+            raise InputError(f'image_size: expected [width, height] or [], got {list(self.image_size)}')
+
+    def profile(self) -> RobotProfile:
+        """The robot profile these settings hold (RobotProfileError naming it and the field)."""
+        return RobotProfile(name=self.robot_name or 'unnamed', joints=self.joints, joint_types=self.joint_types,
+                            velocity_limits=self.velocity_limits, acceleration_limits=self.acceleration_limits,
+                            position_limits_lower=self.position_lower, position_limits_upper=self.position_upper,
+                            amplitudes=self.amplitudes)
 
     @property
     def kinds(self) -> list:
@@ -129,9 +157,7 @@ class CalibratorSettings:
 SETTINGS = (CalibratorSettings,)
 #: values of config/calibrator_node.yaml that differ from the declared defaults on purpose, and why
 CONFIG_OVERRIDES = {
-    'amplitudes': "half the paper's trial motions: they keep the markers of the simulated rig in view",
     'fractions': 'the multi-angle protocol',
-    'move_duration': 'the simulated arm reaches a trial pose within 1.5 s',
 }
 
 
@@ -321,15 +347,22 @@ class CalibratorNode(Node):
             q0 = q_now.tolist()
         kinds = self._kinds()
         amp = list(st.amplitudes) or default_amplitudes(kinds).tolist()
-        poses = trial_poses(q0, kinds, amp, list(st.fractions), st.return_to_zero)
+        plan = None
+        if st.adaptive_amplitudes:
+            plan = TrialPlan(q0, kinds, amp, list(st.fractions), st.return_to_zero,
+                             image_size=st.image_size or None, margin_px=st.border_margin_px)
+            poses = plan.poses
+        else:
+            poses = trial_poses(q0, kinds, amp, list(st.fractions), st.return_to_zero)
+        longest = max(self._move_duration(np.asarray(q0), p) for p in poses)
         settings = AcquisitionSettings(
             frames_per_pose=st.frames_per_pose, position_tol=st.position_tol, velocity_tol=st.velocity_tol,
             settle_samples=st.settle_samples, pose_timeout=st.pose_timeout,
             # an arm still for settle_samples readings this long after the command is measured where it
             # stopped (held at a joint limit, say): the encoders, not the targets, are the measurement
-            blocked_after=st.move_duration + 1.0)
+            blocked_after=longest + 1.0)
         self._future = Future()
-        self._acq = Acquisition(list(zip(names, kinds)), q0, poses, settings, time.monotonic())
+        self._acq = Acquisition(list(zip(names, kinds)), q0, poses, settings, time.monotonic(), plan=plan)
         self._sent_serial = 0
         self._warned = 0
         self.get_logger().info(f'acquisition started: {len(poses)} poses, zero reference {np.round(q0, 4).tolist()}')
@@ -351,10 +384,21 @@ class CalibratorNode(Node):
         point = JointTrajectoryPoint()
         point.positions = [float(x) for x in target]
         point.velocities = [0.0] * len(target)
-        d = self.settings.move_duration
+        q_now, _ = self._measured()
+        d = self._move_duration(q_now, np.asarray(target, dtype=float))
         point.time_from_start = Duration(sec=int(d), nanosec=round((d - int(d)) * 1e9))
         traj.points = [point]
         self.trajectory_pub.publish(traj)
+
+    def _move_duration(self, q_from, q_to) -> float:
+        """time_from_start of a trial motion: the setting, or from the distance and the profile's limits."""
+        st = self.settings
+        if st.move_duration is not None:
+            return st.move_duration
+        if q_from is None:
+            return 2.0
+        return trial_move_duration(np.asarray(q_to) - np.asarray(q_from), st.velocity_limits,
+                                   st.acceleration_limits)
 
     def _on_timer(self):
         acq = self._acq
@@ -407,6 +451,13 @@ class CalibratorNode(Node):
             self._finish(False, f'calibration failed, previous model kept: {result}')
             return
         model = result.model            # marker_ids: the tracker's, through the observations
+        used = ''
+        if acq.plan is not None:
+            neg, pos = acq.plan.amplitudes_used()
+            model.quality['trial_amplitudes_negative'] = neg.tolist()
+            model.quality['trial_amplitudes_positive'] = pos.tolist()
+            used = (f' Trial motions used (per joint, -/+): '
+                    f'{[f"{a:.3g}/{b:.3g}" for a, b in zip(neg, pos)]}.')
         path = self.settings.model_path
         if path:
             try:
@@ -417,9 +468,8 @@ class CalibratorNode(Node):
         self.model = model
         self.model_pub.publish(String(data=model.to_yaml()))
         self.acquisitions += 1
-        short = f' {len(acq.warnings)} pose(s) stopped short of their targets (measured where they stopped).' \
-            if acq.warnings else ''
-        self._finish(True, summary(model) + short)
+        short = f' {len(acq.warnings)} warning(s) (see the log).' if acq.warnings else ''
+        self._finish(True, summary(model) + used + short)
 
     def _save_observations(self, obs) -> str:
         """Write ``obs`` to ``observations_path`` (if set and there are views); says where, for messages."""

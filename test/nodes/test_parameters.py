@@ -193,11 +193,37 @@ def test_servo_node_refuses_a_wrong_length_limit_naming_it(ros_context):
 def test_servo_node_from_its_config_file(ros_context):
     """The real path: --params-file, as ros2 run passes it (integer arrays, an empty list)."""
     from projective_servo.nodes.servo_node import ServoNode
-    node = ServoNode(context=ros_context, cli_args=['--ros-args', '--params-file',
-                                                     str(config_file('servo_node.yaml'))])
+    node = ServoNode(context=ros_context, cli_args=['--ros-args', '--params-file', str(config_file('servo_node.yaml')),
+                                                     '--params-file', str(config_file('robots/puma560.yaml'))])
     try:
         cfg = node.controller.config
         assert cfg.markers is None and cfg.velocity_limits[1] == pytest.approx(1.6581)
         assert cfg.position_lower[0] == pytest.approx(-2.792527) and cfg.gain == 4.0
     finally:
         node.destroy_node()
+
+
+@pytest.mark.parametrize('profile', ['puma560', 'kuka_iiwa14', 'prismatic_arm'])
+def test_one_robot_profile_configures_the_calibrator_and_the_servo(ros_context, profile):
+    """Issue 13: the node's file, then the robot's (`--params-file` twice); both nodes take the profile."""
+    from projective_servo.nodes.calibrator_node import CalibratorNode, CalibratorSettings
+    from projective_servo.nodes.servo_node import ServoNode
+    from projective_servo.robot import RobotProfile
+    expected = RobotProfile.load(config_file(f'robots/{profile}.yaml'))
+    args = ['--ros-args', '--params-file', None, '--params-file', str(config_file(f'robots/{profile}.yaml'))]
+    servo = ServoNode(context=ros_context, cli_args=[str(config_file('servo_node.yaml')) if a is None else a
+                                                      for a in args])
+    calibrator = CalibratorNode(context=ros_context, cli_args=[str(config_file('calibrator_node.yaml'))
+                                                                if a is None else a for a in args])
+    try:
+        cfg = servo.controller.config
+        assert cfg.joints == expected.joints
+        assert cfg.velocity_limits == pytest.approx(expected.velocity_limits)
+        assert cfg.acceleration_limits == pytest.approx(expected.acceleration_limits)
+        assert cfg.position_lower == pytest.approx(expected.position_limits_lower)
+        st = calibrator.parameters.get(CalibratorSettings)
+        assert st.profile() == expected
+        assert st.kinds == list(expected.joint_types)
+    finally:
+        servo.destroy_node()
+        calibrator.destroy_node()

@@ -1,0 +1,71 @@
+"""Trial motions grown while the markers stay in view (projective_servo.calibration.trials), and the
+acquisition that uses them."""
+import numpy as np
+import pytest
+
+from projective_servo.calibration.acquisition import Acquisition, AcquisitionSettings
+from projective_servo.calibration.trials import TrialPlan
+from projective_servo.features import StereoFeatures
+
+FRACTIONS = (-1.0, -0.5, 0.5, 1.0)
+
+
+def test_poses_grow_outward_per_joint_and_side():
+    plan = TrialPlan(np.zeros(2), ['revolute', 'revolute'], [0.4, 0.2], FRACTIONS, return_to_zero=True)
+    assert plan.poses.round(3).tolist() == [
+        [0, 0], [0.2, 0], [0.4, 0], [-0.2, 0], [-0.4, 0], [0, 0],
+        [0, 0.1], [0, 0.2], [0, -0.1], [0, -0.2], [0, 0]]
+
+
+def _view(n, lost=(), at=None):
+    left = np.tile([100.0, 100.0], (n, 1))
+    if at is not None:
+        left[0] = at
+    right = left.copy()
+    for m in lost:
+        left[m] = np.nan
+    return left, right
+
+
+def test_a_lost_marker_drops_the_larger_poses_of_that_side_and_tries_half_when_none_succeeded():
+    plan = TrialPlan(np.zeros(1), ['revolute'], [0.8], FRACTIONS)
+    assert plan.judge(0, *_view(3))[0]
+    kept, reason = plan.judge(1, *_view(3, lost=[2]))           # +0.4 lost marker 2
+    assert not kept and 'marker(s) [2]' in reason and 'trying +0.2' in reason
+    assert plan.poses[:, 0].round(3).tolist() == [0.0, 0.4, 0.2, -0.4, -0.8]   # +0.8 dropped, +0.2 inserted
+    assert plan.judge(2, *_view(3))[0]
+    assert plan.judge(3, *_view(3))[0] and plan.judge(4, *_view(3))[0]
+    neg, pos = plan.amplitudes_used()
+    assert neg.tolist() == pytest.approx([-0.8]) and pos.tolist() == pytest.approx([0.2])
+
+
+def test_a_marker_near_the_border_fails_a_view_when_the_image_size_is_known():
+    plan = TrialPlan(np.zeros(1), ['revolute'], [0.8], FRACTIONS, image_size=(768, 576), margin_px=10)
+    assert plan.judge(0, *_view(2))[0]
+    assert not plan.judge(1, *_view(2, at=[763.0, 200.0]))[0]       # 4 px from the right border
+    plan_blind = TrialPlan(np.zeros(1), ['revolute'], [0.8], FRACTIONS)
+    plan_blind.judge(0, *_view(2))
+    assert plan_blind.judge(1, *_view(2, at=[763.0, 200.0]))[0]      # without the size: only losses count
+
+
+def test_a_marker_unseen_at_the_zero_reference_does_not_fail_views():
+    plan = TrialPlan(np.zeros(1), ['revolute'], [0.8], FRACTIONS)
+    assert plan.judge(0, *_view(3, lost=[1]))[0]
+    assert plan.judge(1, *_view(3, lost=[1]))[0]
+
+
+def test_the_acquisition_drops_the_views_its_plan_refuses():
+    plan = TrialPlan(np.zeros(1), ['revolute'], [0.8], (0.5, 1.0))
+    acq = Acquisition([('j', 'revolute')], np.zeros(1), None, AcquisitionSettings(frames_per_pose=1, settle_samples=1),
+                      0.0, plan=plan)
+    t = 0.0
+    seen_by_pose = {0.0: [], 0.4: [], 0.8: [1]}          # the marker 1 leaves the image at +0.8
+    while not acq.done:
+        t += 0.05
+        target = float(acq.command[0])
+        acq.on_joint_state([target], [0.0], t, t)
+        left, right = _view(2, lost=seen_by_pose[round(target, 3)])
+        acq.on_features(StereoFeatures(t, np.arange(2), left, right), t, t)
+    obs = acq.observations()
+    assert sorted(np.round(obs.q[:, 0], 3).tolist()) == [0.0, 0.4]
+    assert any('marker(s) [1]' in w for w in acq.warnings)
