@@ -74,6 +74,7 @@ class NodeSpec:
     parameters: dict = field(default_factory=dict)
     params_file: Path | None = None      # default: config/<executable>.yaml when it exists
     remap: dict = field(default_factory=dict)
+    extra_params_files: tuple = ()       # after params_file, before the overrides (a robot profile)
 
     def command(self) -> list[str]:
         module, _ = NODE_MODULES[self.executable]
@@ -81,6 +82,8 @@ class NodeSpec:
         params_file = self.params_file if self.params_file is not None else default_params_file(self.executable)
         if params_file is not None:
             args += ['--params-file', str(params_file)]
+        for extra in self.extra_params_files:
+            args += ['--params-file', str(extra)]
         for name, value in self.parameters.items():
             args += ['-p', f'{name}:={ros_value(value)}']
         for src, dst in self.remap.items():

@@ -5,7 +5,10 @@ halving them per rig is what this replaces. A :class:`TrialPlan` visits, for eac
 of the zero reference, the protocol's fractions of the robot profile's largest amplitude in growing
 order (e.g. +1/2 then +1, then -1/2 then -1). After each view it is asked :meth:`TrialPlan.judge`:
 a view is kept when every marker seen in both images at the zero reference is still seen in both,
-at least ``margin_px`` inside the image when the image size is known. When a view fails, the larger
+at least ``margin_px`` inside the image when the image size is known. With the image size, a marker
+that is lost although its position extrapolated from the zero reference and the last kept view of
+that side (linear in the angle) lies well inside both images is taken as hidden (by the arm or
+another marker), not as leaving the view: the view is kept. When a view fails, the larger
 poses of that joint and side are dropped, and if that side has no view yet, the plan tries half the
 failed amplitude (down to ``min_fraction`` of the largest) before it moves on. What each joint
 reached is :meth:`TrialPlan.amplitudes_used`.
@@ -76,6 +79,8 @@ class TrialPlan:
                 self.tags.append(None)
         self._reached: dict = {}
         self._reference: np.ndarray | None = None
+        self._reference_px: tuple | None = None
+        self._last_kept: dict = {}      # (joint, side) -> (fraction, left, right) of its last kept view
         self.notes: list[str] = []
 
     def pose(self, tag) -> np.ndarray:
@@ -99,6 +104,26 @@ class TrialPlan:
                     seen &= (px[:, 0] >= m) & (px[:, 0] <= w - 1 - m) & (px[:, 1] >= m) & (px[:, 1] <= h - 1 - m)
         return seen
 
+    def _leaving(self, markers, key, f) -> np.ndarray:
+        """Of the lost ``markers``, those whose extrapolated position nears the border (or all, no size)."""
+        if self.image_size is None or self._reference_px is None:
+            return markers
+        w, h = self.image_size
+        m = self.margin_px
+        out = []
+        for i in markers:
+            near = False
+            for side_px, ref in enumerate(self._reference_px):
+                p = ref[i]
+                last = self._last_kept.get(key)
+                if last is not None and np.isfinite(last[1 + side_px][i]).all():
+                    p = ref[i] + (last[1 + side_px][i] - ref[i]) * (f / last[0])
+                near |= bool(not np.isfinite(p).all() or p[0] < 2 * m or p[0] > w - 1 - 2 * m
+                             or p[1] < 2 * m or p[1] > h - 1 - 2 * m)
+            if near:
+                out.append(i)
+        return np.array(out, dtype=int)
+
     def judge(self, index: int, left, right) -> tuple[bool, str]:
         """Judge the view measured at pose ``index``; revises the poses after it. (kept, reason)."""
         left, right = np.asarray(left, dtype=float), np.asarray(right, dtype=float)
@@ -107,12 +132,17 @@ class TrialPlan:
         if tag is None:
             if self._reference is None:
                 self._reference = seen
+                self._reference_px = (left, right)
             return True, ''
         reference = self._reference if self._reference is not None else seen
-        missing = np.flatnonzero(reference & ~seen)
         k, side, f = tag
+        found = np.isfinite(left).all(axis=1) & np.isfinite(right).all(axis=1)
+        at_border = np.flatnonzero(reference & found & ~seen)       # seen, but within the margin
+        lost = self._leaving(np.flatnonzero(reference & ~found), (k, side), f)
+        missing = np.union1d(at_border, lost).astype(int)
         if len(missing) == 0:
             self._reached[(k, side)] = max(self._reached.get((k, side), 0.0), f)
+            self._last_kept[(k, side)] = (f, left, right)
             return True, ''
         what = 'near the image border or lost' if self.image_size is not None else 'lost'
         reason = (f'joint {k + 1} at {side * f * self.amp[k]:+.4f}: marker(s) {missing.tolist()} {what}; '

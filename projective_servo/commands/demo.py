@@ -38,6 +38,8 @@ def add_arguments(parser):
                         help="half-width (s) of the uniform jitter of the right camera's exposure and stamp")
     parser.add_argument('--drop-rate', type=nonnegative_float, default=0.0,
                         help='probability that a camera frame is lost, per camera (< 1)')
+    parser.add_argument('--servo-param', action='append', default=[], metavar='NAME=VALUE',
+                        help='a servo parameter for this run (repeatable), e.g. latency_compensation=false')
     parser.add_argument('--input-timeout', type=positive_float, default=0.5,
                         help="the servo's staleness timeout on features and joint states (s, > 0)")
 
@@ -119,6 +121,31 @@ def _drive(launcher, q_start, q_goal, joints, servo_timeout):
         raise
 
 
+def _robot_profile(scene_path, out: Path) -> Path:
+    from sim_bridge.profiles import profile_for_scene
+    from sim_bridge.scene import load_scene
+    return profile_for_scene(load_scene(scene_path), out)
+
+
+def _image_size(scene_path) -> list:
+    """[width, height] of the scene's cameras: the calibrator keeps its trial motions' markers inside."""
+    from sim_bridge.scene import load_scene
+    rig = load_scene(scene_path).rig
+    return [int(rig.width), int(rig.height)]
+
+
+def _servo_params(items) -> dict:
+    """``NAME=VALUE`` pairs (``--servo-param``) as servo parameter overrides, values read as YAML."""
+    import yaml
+    out = {}
+    for item in items or ():
+        name, sep, value = item.partition('=')
+        if not sep or not name:
+            raise SystemExit(f'--servo-param {item!r}: expected NAME=VALUE, e.g. latency_compensation=false')
+        out[name.strip()] = yaml.safe_load(value)
+    return out
+
+
 def node_specs(args, out: Path, joints, task: str) -> list:
     """The nodes the demo starts, in order (the recorder first, when recording), with their parameters."""
     from ..launching import NodeSpec
@@ -134,11 +161,14 @@ def node_specs(args, out: Path, joints, task: str) -> list:
     if not args.ideal_features:
         specs.append(NodeSpec('tracker_node', {'pixel_noise_sigma': float(args.noise),
                                                **_tracker_detector(args.scene), **sim_time}))
-    specs.append(NodeSpec('calibrator_node', {'model_path': str(out / 'MODEL.yaml'), 'joints': joints, **sim_time}))
-    # five nodes share two cores here: allow three frame periods (20 Hz) of input silence before the
-    # staleness halt instead of the servo's default 0.1 s, which a busy machine exceeds now and then
-    specs.append(NodeSpec('servo_node', {'joints': joints, 'input_timeout': args.input_timeout,
-                                         **sim_time}))     # input ages on the simulator's clock
+    # what the nodes know of the arm: the scene's robot profile (config/robots/, or derived from the URDF)
+    profile = (_robot_profile(args.scene, out),)
+    specs.append(NodeSpec('calibrator_node', {'model_path': str(out / 'MODEL.yaml'),
+                                              'image_size': _image_size(args.scene), **sim_time},
+                          extra_params_files=profile))
+    servo_params = {'input_timeout': args.input_timeout, **sim_time}     # input ages on the simulator's clock
+    servo_params.update(_servo_params(args.servo_param))
+    specs.append(NodeSpec('servo_node', servo_params, extra_params_files=profile))
     return specs
 
 

@@ -46,6 +46,7 @@ class DemoOutcome:
     q_goal: list = field(default_factory=list)
     q_final: list = field(default_factory=list)
     servo_seconds: float = float('nan')
+    acquisition_seconds: float = float('nan')     # wall time of the ~/acquire call (trial motions + estimation)
     log: list = field(default_factory=list)
 
     @property
@@ -142,7 +143,9 @@ def _drive(node, q_start, q_goal, acquire_timeout, servo_timeout, say) -> DemoOu
             note('no /joint_states or /stereo/features: is the suite running?')
             return out
         note('acquisition: calling /calibrator/acquire (trial motions of every joint) ...')
+        t_acquire = time.monotonic()
         out.calibration_ok, out.calibration = node.call_trigger(ACQUIRE, acquire_timeout)
+        out.acquisition_seconds = time.monotonic() - t_acquire
         note(('calibrated: ' if out.calibration_ok else 'calibration FAILED: ') + out.calibration)
         if not out.calibration_ok:
             return out

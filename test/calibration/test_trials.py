@@ -69,3 +69,20 @@ def test_the_acquisition_drops_the_views_its_plan_refuses():
     obs = acq.observations()
     assert sorted(np.round(obs.q[:, 0], 3).tolist()) == [0.0, 0.4]
     assert any('marker(s) [1]' in w for w in acq.warnings)
+
+
+def test_with_the_image_size_a_hidden_marker_is_not_one_leaving_the_view():
+    plan = TrialPlan(np.zeros(1), ['revolute'], [0.8], FRACTIONS, image_size=(768, 576), margin_px=10)
+    ref = np.array([[300.0, 300.0], [700.0, 300.0]])
+    assert plan.judge(0, ref, ref)[0]
+    half = ref + [[10.0, 0.0], [30.0, 0.0]]             # +0.4: marker 1 moves right, toward the border
+    assert plan.judge(1, half, half)[0]
+    hidden = ref + [[20.0, 0.0], [np.nan, np.nan]]
+    hidden[0] = [320.0, 300.0]
+    # at +0.8 marker 1 would be at 760 px: leaving the image -> the view fails
+    assert not plan.judge(2, hidden, hidden)[0]
+    plan2 = TrialPlan(np.zeros(1), ['revolute'], [0.8], FRACTIONS, image_size=(768, 576), margin_px=10)
+    assert plan2.judge(0, ref, ref)[0]
+    lost0 = ref.copy()
+    lost0[0] = np.nan                                   # marker 0, in the middle of the image, hidden
+    assert plan2.judge(1, lost0, lost0)[0]
