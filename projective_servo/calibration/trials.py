@@ -53,11 +53,13 @@ class TrialPlan:
         Visit the zero reference again after each joint.
     image_size : (width, height) or None
         With it, a marker closer than ``margin_px`` to the border fails a view.
+    min_markers : int
+        A view with fewer markers seen in both images fails too (the estimation needs that many).
     """
 
     def __init__(self, zero_reference, kinds, amplitudes, fractions=(-1.0, -0.5, 0.5, 1.0),
                  return_to_zero: bool = False, image_size=None, margin_px: float = 10.0,
-                 min_fraction: float = 0.125):
+                 min_fraction: float = 0.125, min_markers: int = 5):
         self.q0 = np.asarray(zero_reference, dtype=float).reshape(-1)
         n = len(self.q0)
         self.amp = np.asarray(amplitudes, dtype=float).reshape(-1)
@@ -69,6 +71,7 @@ class TrialPlan:
         self.image_size = None if image_size is None or len(image_size) == 0 else tuple(map(float, image_size))
         self.margin_px = float(margin_px)
         self.min_fraction = float(min_fraction)
+        self.min_markers = int(min_markers)
         # tags: None for a zero-reference pose, else (joint, side, fraction of the amplitude)
         self.tags: list = [None]
         for k in range(n):
@@ -140,6 +143,9 @@ class TrialPlan:
         at_border = np.flatnonzero(reference & found & ~seen)       # seen, but within the margin
         lost = self._leaving(np.flatnonzero(reference & ~found), (k, side), f)
         missing = np.union1d(at_border, lost).astype(int)
+        few = int(seen.sum()) < min(self.min_markers, int(reference.sum()))
+        if few:
+            missing = np.union1d(missing, np.flatnonzero(reference & ~seen)).astype(int)
         if len(missing) == 0:
             self._reached[(k, side)] = max(self._reached.get((k, side), 0.0), f)
             self._last_kept[(k, side)] = (f, left, right)

@@ -47,13 +47,21 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from .. import topics
-from ..calibration import calibrate, default_amplitudes, trial_poses
+from ..calibration import MIN_MARKERS, calibrate, default_amplitudes, trial_poses
 from ..calibration.acquisition import Acquisition, AcquisitionSettings
 from ..calibration.trials import TrialPlan
 from ..errors import InputError, ProjectiveServoError
 from ..model import ProjectiveModel
-from ..robot import (RobotProfile, acceleration_limits_setting, joint_types_setting, joints_setting,
-                     position_limit_setting, robot_name_setting, trial_move_duration, velocity_limits_setting)
+from ..robot import (
+    RobotProfile,
+    acceleration_limits_setting,
+    joint_types_setting,
+    joints_setting,
+    position_limit_setting,
+    robot_name_setting,
+    trial_move_duration,
+    velocity_limits_setting,
+)
 from ..settings import default_of, setting
 from .conversions import features_from_msg, stamp_to_sec, status_msg
 from .parameters import NodeParameters
@@ -350,7 +358,8 @@ class CalibratorNode(Node):
         plan = None
         if st.adaptive_amplitudes:
             plan = TrialPlan(q0, kinds, amp, list(st.fractions), st.return_to_zero,
-                             image_size=st.image_size or None, margin_px=st.border_margin_px)
+                             image_size=st.image_size or None, margin_px=st.border_margin_px,
+                             min_markers=MIN_MARKERS)
             poses = plan.poses
         else:
             poses = trial_poses(q0, kinds, amp, list(st.fractions), st.return_to_zero)

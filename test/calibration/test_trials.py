@@ -86,3 +86,13 @@ def test_with_the_image_size_a_hidden_marker_is_not_one_leaving_the_view():
     lost0 = ref.copy()
     lost0[0] = np.nan                                   # marker 0, in the middle of the image, hidden
     assert plan2.judge(1, lost0, lost0)[0]
+
+
+def test_a_view_with_too_few_markers_for_the_estimation_fails():
+    plan = TrialPlan(np.zeros(1), ['revolute'], [0.8], FRACTIONS, image_size=(768, 576), min_markers=5)
+    ref = np.tile([[300.0, 300.0]], (6, 1)) + np.arange(6)[:, None] * 20
+    assert plan.judge(0, ref, ref)[0]
+    two_hidden = ref.copy()
+    two_hidden[[1, 2]] = np.nan                         # hidden in mid-image, but only 4 left
+    kept, reason = plan.judge(1, two_hidden, two_hidden)
+    assert not kept and 'marker(s) [1, 2]' in reason

@@ -207,7 +207,7 @@ def test_declared_parameters_match_the_config_file(make_rig):
     rig = make_rig(with_model=False)
     params = yaml.safe_load(config_file('servo_node.yaml').read_text())['servo']['ros__parameters']
     declared = {s.name for schema in SETTINGS for s in settings_of(schema)}
-    from projective_servo.robot import PROFILE_KEYS     # the robot profile's, in config/robots/ (issue 13)
+    from projective_servo.robot import PROFILE_KEYS  # the robot profile's, in config/robots/ (issue 13)
     profile = declared & set(PROFILE_KEYS)
     assert profile == {'robot_name', 'joints', 'velocity_limits', 'acceleration_limits', 'position_limits_lower',
                        'position_limits_upper'}
