@@ -81,7 +81,7 @@ def test_with_the_image_size_a_hidden_marker_is_not_one_leaving_the_view():
     hidden[0] = [320.0, 300.0]
     # at +0.8 marker 1 would be at 760 px: leaving the image -> the view fails
     assert not plan.judge(2, hidden, hidden)[0]
-    plan2 = TrialPlan(np.zeros(1), ['revolute'], [0.8], FRACTIONS, image_size=(768, 576), margin_px=10)
+    plan2 = TrialPlan(np.zeros(1), ['revolute'], [0.8], FRACTIONS, image_size=(768, 576), margin_px=10, min_markers=1)
     assert plan2.judge(0, ref, ref)[0]
     lost0 = ref.copy()
     lost0[0] = np.nan                                   # marker 0, in the middle of the image, hidden
