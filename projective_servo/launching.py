@@ -91,14 +91,40 @@ class NodeSpec:
         return args
 
 
+def _load_prctl():
+    """libc's prctl on Linux (loaded once, in the parent), else None."""
+    if not sys.platform.startswith('linux'):
+        return None
+    try:
+        import ctypes
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _load_prctl()
+_PR_SET_PDEATHSIG = 1
+
+
+def _terminate_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the launching process dies, even by SIGKILL.
+
+    The children run in sessions of their own (so that a stop reaches a node's whole group); without
+    this, a launcher killed outright (a test timeout, ``kill -9`` on the demo) would leave its nodes
+    running, still commanding the arm.
+    """
+    if _PRCTL is not None:
+        _PRCTL(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+
+
 class NodeProcess:
     """A node (or any ``python -m`` module) running as a child process, stopped by its PID.
 
     ``target`` is a :class:`NodeSpec`, or a module name followed by its command-line ``args``
     (``NodeProcess('projective_servo.nodes.servo_node', '--ros-args', '-p', 'gain:=0.2')``). The
     child gets this process's environment updated with ``env``, the source tree on PYTHONPATH, its own
-    session (so the whole group can be killed), and writes stdout and stderr to ``log_path`` (discarded
-    when None). Usable as a context manager that stops it.
+    session (so the whole group can be killed), is sent SIGTERM if this process dies (Linux), and writes
+    stdout and stderr to ``log_path`` (discarded when None). Usable as a context manager that stops it.
     """
 
     def __init__(self, target: NodeSpec | str, *args: str, log_path: Path | str | None = None,
@@ -119,7 +145,8 @@ class NodeProcess:
         full_env['PYTHONPATH'] = repo + (os.pathsep + full_env['PYTHONPATH'] if full_env.get('PYTHONPATH') else '')
         full_env.update(env or {})
         self.proc = subprocess.Popen(command, env=full_env, stdout=self._log or subprocess.DEVNULL,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
+                                     preexec_fn=_terminate_with_parent)
 
     @property
     def pid(self) -> int:

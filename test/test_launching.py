@@ -55,3 +55,41 @@ def test_a_process_without_a_log_discards_its_output(ros_domain):
     with NodeProcess('projective_servo.nodes.player_node', '--ros-args', '-p', 'bag:=') as proc:
         assert proc.output() == '' and proc.pid > 0
     assert proc.proc.returncode is not None and not proc.alive()
+
+
+def test_children_are_stopped_when_the_launcher_is_killed_outright(tmp_path):
+    """A launcher killed by SIGKILL (a test timeout, kill -9 on the demo) leaves no node running."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    script = ("import sys, time\n"
+              "from projective_servo.launching import NodeProcess\n"
+              "child = NodeProcess('timeit', '-n', '1000000000', 'pass')\n"
+              "print(child.pid, flush=True)\n"
+              "time.sleep(120)\n")
+    parent = subprocess.Popen([sys.executable, '-c', script], stdout=subprocess.PIPE, text=True)
+    try:
+        child_pid = int(parent.stdout.readline())
+        os.kill(child_pid, 0)                       # running
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(30)
+        deadline = time.monotonic() + 30
+        gone = False
+        while time.monotonic() < deadline and not gone:
+            try:
+                os.kill(child_pid, 0)
+                with open(f'/proc/{child_pid}/stat') as fh:     # a zombie waiting for init counts as gone
+                    gone = fh.read().split()[2] == 'Z'
+            except (ProcessLookupError, FileNotFoundError):
+                gone = True
+            time.sleep(0.05)
+        assert gone, f'child {child_pid} outlived its killed launcher'
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        try:
+            os.killpg(child_pid, signal.SIGKILL)
+        except (ProcessLookupError, UnboundLocalError, PermissionError):
+            pass
