@@ -8,8 +8,11 @@ The same graph ``projective-servo demo`` starts (README), without the driver: ca
 yourself (``/calibrator/acquire``, ``/servo/capture_goal``, ``/servo/start``). The tracker, the
 calibrator and the servo run on the simulator's ``/clock`` (``use_sim_time``); the recorder logs
 wall-clock receive times, as the demo's does. The calibrator and the servo take the scene's
-joint names; ``robot_profile`` adds a parameter file for both (joint types, limits, amplitudes).
+robot profile (``robot_profile``, default: the scene's, see sim_bridge/profiles.py).
 """
+import tempfile
+from pathlib import Path
+
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
@@ -27,8 +30,9 @@ def _node(executable: str, parameters: list, **kwargs) -> Node:
 
 
 def _nodes(context):
-    from projective_servo.commands.demo import _tracker_detector
+    from projective_servo.commands.demo import _image_size, _tracker_detector
     from projective_servo.resources import config_file
+    from sim_bridge.profiles import profile_for_scene
     from sim_bridge.scene import load_scene
     from sim_bridge.world import StereoArmWorld
 
@@ -37,10 +41,12 @@ def _nodes(context):
     task = LaunchConfiguration('task').perform(context)
     with StereoArmWorld(load_scene(scene), render=False) as world:
         world.task(task)                         # an unknown task fails here, naming the scene's tasks
-        joints = list(world.joint_names)
     mode = LaunchConfiguration('mode').perform(context)
     noise = float(LaunchConfiguration('noise').perform(context))
-    profile = LaunchConfiguration('robot_profile').perform(context)
+    # what the calibrator and the servo know of the arm: the given profile, else the scene's
+    # (config/robots/ by its joints, else derived from the URDF: sim_bridge.profiles)
+    profile = LaunchConfiguration('robot_profile').perform(context) or str(
+        profile_for_scene(load_scene(scene), Path(tempfile.mkdtemp(prefix='projective_servo_profile-'))))
     sim_time = {'use_sim_time': True}
     nodes = [
         _node('sim_node', node_parameters('sim_node', {
@@ -49,11 +55,10 @@ def _nodes(context):
             'stamp_jitter': float(LaunchConfiguration('stamp_jitter').perform(context)),
             'drop_rate': float(LaunchConfiguration('drop_rate').perform(context))})),
         _node('calibrator_node', node_parameters('calibrator_node', {
-            **sim_time, 'joints': joints, 'model_path': LaunchConfiguration('model_path').perform(context)},
-            [profile])),
+            **sim_time, 'model_path': LaunchConfiguration('model_path').perform(context),
+            'image_size': _image_size(scene)}, [profile])),
         _node('servo_node', node_parameters('servo_node', {
-            **sim_time, 'joints': joints,
-            'input_timeout': float(LaunchConfiguration('input_timeout').perform(context))}, [profile])),
+            **sim_time, 'input_timeout': float(LaunchConfiguration('input_timeout').perform(context))}, [profile])),
     ]
     if mode == 'images':
         nodes.append(_node('tracker_node', node_parameters('tracker_node', {
@@ -82,7 +87,8 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument('drop_rate', default_value='0.0',
                               description='probability that a camera frame is lost, per camera'),
         DeclareLaunchArgument('robot_profile', default_value='',
-                              description='extra parameter file for the calibrator and the servo (empty = none)'),
+                              description="robot profile for the calibrator and the servo (config/robots/); empty "
+                                          "= the scene's"),
         DeclareLaunchArgument('model_path', default_value='MODEL.yaml',
                               description='where the calibrator writes (and reloads) the projective model'),
         DeclareLaunchArgument('input_timeout', default_value='0.3',

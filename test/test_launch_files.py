@@ -165,15 +165,17 @@ def _nodes_for(path, monkeypatch, **arguments):
     return {n.kwargs['executable']: n.kwargs for f in functions for n in f(context)}
 
 
-def test_sim_suite_takes_the_scene_joints_and_sim_time(monkeypatch):
+def test_sim_suite_takes_the_scene_profile_and_sim_time(monkeypatch):
     nodes = _nodes_for(REPO / 'launch' / 'sim_suite.launch.py', monkeypatch,
                        scene=str(REPO / 'config' / 'scene_kuka.yaml'), task='sweep', record='false')
     assert 'recorder_node' not in nodes and 'tracker_node' in nodes
     sim = nodes['sim_node']['parameters'][-1]
     assert sim['start_task'] == 'sweep' and sim['scene'].endswith('scene_kuka.yaml')
     calibrator = nodes['calibrator_node']['parameters'][-1]
-    assert calibrator['use_sim_time'] is True and len(calibrator['joints']) == 7
-    assert calibrator['joints'][0] == 'lbr_iiwa_joint_1'
+    assert calibrator['use_sim_time'] is True and calibrator['image_size'] == [768, 576]
+    for node in ('calibrator_node', 'servo_node'):      # the scene's robot profile, after the node's file
+        files = nodes[node]['parameters'][:-1]
+        assert files[0].endswith(f'{node}.yaml') and files[-1].endswith('robots/kuka_iiwa14.yaml'), files
     ideal = _nodes_for(REPO / 'launch' / 'sim_suite.launch.py', monkeypatch, mode='ideal_features', noise='0.5')
     assert 'tracker_node' not in ideal and ideal['sim_node']['parameters'][-1]['pixel_noise_sigma'] == 0.5
     tags = _nodes_for(REPO / 'launch' / 'sim_suite.launch.py', monkeypatch, markers='tags', stamp_jitter='0.01',
