@@ -22,6 +22,7 @@ import numpy as np
 from .control import damped_pseudo_inverse
 from .errors import InputError, ProjectiveServoError
 from .features import StereoFeatures
+from .projection import stack_views
 
 __all__ = ['GoalCapture', 'average_frames', 'fit_configuration']
 
@@ -93,7 +94,7 @@ def fit_configuration(model, features: StereoFeatures, q_init, markers, iteratio
 
     def residual(qq):
         left, right = model.predict(qq, markers)
-        return np.hstack([left, right]).reshape(-1) - target
+        return stack_views(left, right) - target
 
     r = residual(q)
     for _ in range(iterations):
