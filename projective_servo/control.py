@@ -26,6 +26,15 @@ pseudo-inverse away from singularities and stays bounded at them (the zero refer
 PUMA-like arm is singular: joints 4 and 6 are aligned). ``eps`` and ``mu_max`` are fractions of
 the largest singular value, so the settings do not depend on the pixel scale of J.
 The whole vector is scaled to respect per-joint velocity limits, keeping its direction.
+
+A redundant arm (more joints than independent tool motions the images see: a 7-joint arm and the
+rigid body's 6, or fewer when the joints' axes leave a direction unreachable) gives J a null space:
+the ``n - r`` smallest singular values are zero up to the noise of the model, whatever the pose.
+With the task rank ``r`` (:func:`task_rank`), the damping and cond(J) use ``sigma_r`` instead of
+``sigma_n``, and the pseudo-inverse leaves the null directions out (the minimum-norm joint motion;
+Siciliano, "Kinematic control of redundant robot manipulators", 1990). :func:`null_space_motion`
+adds the optional secondary task ``(I - J^+ J) k (q_0 - q)``: a drift back toward a rest
+configuration that the images do not see.
 """
 from __future__ import annotations
 
@@ -60,10 +69,12 @@ __all__ = [
     'joint_limit_scaling',
     'limit_acceleration',
     'moving_toward_singularity',
+    'null_space_motion',
     'scale_to_limits',
     'servo_law',
     'singularity_scaling',
     'slow_down',
+    'task_rank',
     'visible_markers',
 ]
 
@@ -131,20 +142,34 @@ def combine_jacobians(J_current, J_desired, mode) -> np.ndarray:
     return 0.5 * (np.asarray(J_current, dtype=float) + np.asarray(J_desired, dtype=float))
 
 
-def condition_number(J, sigma=None) -> float:
-    """sigma_max / sigma_min of J (m, n); inf when rank-deficient (fewer than n singular values, or
-    sigma_min <= 1e-12 sigma_max). ``sigma``: J's singular values, if already known (no second SVD).
+def task_rank(n_joints: int, rank: int | None = None) -> int:
+    """The number of independent tool motions J can show: ``rank`` if given (> 0), else
+    ``min(n_joints, 6)`` (a rigid body has 6); at most ``n_joints``.
+
+    >>> task_rank(6), task_rank(7), task_rank(7, 5), task_rank(3, 5)
+    (6, 6, 5, 3)
+    """
+    r = int(rank) if rank else 6
+    return max(1, min(int(n_joints), r))
+
+
+def condition_number(J, sigma=None, rank: int | None = None) -> float:
+    """sigma_max / sigma_r of J (m, n) with ``r`` = ``rank`` (None: n); inf when rank-deficient (fewer
+    than r singular values, or sigma_r <= 1e-12 sigma_max). ``sigma``: J's singular values, if already
+    known (no second SVD).
 
     >>> condition_number(np.diag([4.0, 2.0])), condition_number(np.ones((2, 2)))
     (2.0, inf)
+    >>> condition_number(np.diag([4.0, 2.0, 0.0]), rank=2)
+    2.0
     """
-    n = np.shape(J)[1]
+    n = np.shape(J)[1] if rank is None else int(rank)
     if sigma is None:
         sigma = np.linalg.svd(np.asarray(J, dtype=float), compute_uv=False)
     sigma = np.sort(np.asarray(sigma, dtype=float))[::-1]
-    if len(sigma) < n or not sigma[-1] > 1e-12 * sigma[0]:
+    if len(sigma) < n or not sigma[n - 1] > 1e-12 * sigma[0]:
         return float('inf')
-    return float(sigma[0] / sigma[-1])
+    return float(sigma[0] / sigma[n - 1])
 
 
 # -- 3. the law (47) ------------------------------------------------------------------------------
@@ -162,7 +187,7 @@ def _check_system(J, error):
     return J, e
 
 
-def damped_pseudo_inverse(J, singular_threshold: float = 0.02, max_damping: float = 0.02):
+def damped_pseudo_inverse(J, singular_threshold: float = 0.02, max_damping: float = 0.02, rank: int | None = None):
     """Damped pseudo-inverse of J (n x m from m x n) and its singular values.
 
     Parameters
@@ -172,6 +197,9 @@ def damped_pseudo_inverse(J, singular_threshold: float = 0.02, max_damping: floa
         ``eps / sigma_max``: damping starts when ``sigma_min < eps``.
     max_damping : float
         ``mu_max / sigma_max``: the damping reached at an exact singularity.
+    rank : int, optional
+        The task rank r (None: n): the damping looks at sigma_r, and the ``n - r`` smallest singular
+        directions (the null space of a redundant arm) are left out.
 
     Returns
     -------
@@ -181,15 +209,18 @@ def damped_pseudo_inverse(J, singular_threshold: float = 0.02, max_damping: floa
     m, n = J.shape
     if m >= n:
         eig, V = _normal_eigen(J)
-        mu2 = _damping(eig[-1], eig[0], singular_threshold, max_damping)
-        d = eig + mu2
-        inv2 = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0)   # exact null directions: 0
+        inv2 = _inverse_squares(eig, singular_threshold, max_damping, rank)
         return ((V * inv2) @ V.T @ J.T), np.sqrt(eig[::-1])
     U, sigma, Vt = np.linalg.svd(J, full_matrices=False)
     if sigma[0] <= 0:
         raise InputError('Jacobian is identically zero')
-    mu2 = _damping(sigma[0] ** 2, 0.0, singular_threshold, max_damping)   # fewer rows than joints
-    inv = sigma / (sigma ** 2 + mu2) if mu2 > 0 else 1.0 / sigma
+    r = len(sigma) if rank is None else max(1, min(int(rank), len(sigma)))
+    # fewer rows than joints: sigma_n = 0 unless the task rank is within the rows
+    s2_r = sigma[r - 1] ** 2 if rank is not None and int(rank) <= len(sigma) else 0.0
+    mu2 = _damping(sigma[0] ** 2, s2_r, singular_threshold, max_damping)
+    inv = sigma / (sigma ** 2 + mu2) if mu2 > 0 else np.divide(1.0, sigma, out=np.zeros_like(sigma),
+                                                              where=sigma > 0)
+    inv[r:] = 0.0
     return (Vt.T * inv) @ U.T, sigma
 
 
@@ -203,6 +234,18 @@ def _normal_eigen(J):
     return eig, V
 
 
+def _inverse_squares(eig, singular_threshold: float, max_damping: float, rank: int | None) -> np.ndarray:
+    """``1 / (sigma_i^2 + mu^2)`` for the ascending eigenvalues of J^T J, 0 for the null directions
+    (the ``n - rank`` smallest, and exact zeros)."""
+    n = len(eig)
+    r = n if rank is None else max(1, min(int(rank), n))
+    mu2 = _damping(eig[-1], eig[n - r], singular_threshold, max_damping)
+    d = eig + mu2
+    inv2 = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0)
+    inv2[:n - r] = 0.0
+    return inv2
+
+
 def _damping(s2_max: float, s2_min: float, singular_threshold: float, max_damping: float) -> float:
     """mu^2 of the variable damping, from the extreme squared singular values."""
     eps2 = singular_threshold ** 2 * s2_max
@@ -211,20 +254,19 @@ def _damping(s2_max: float, s2_min: float, singular_threshold: float, max_dampin
     return (1.0 - s2_min / eps2) * max_damping ** 2 * s2_max
 
 
-def damped_solve(J, error, singular_threshold: float = 0.02, max_damping: float = 0.02):
+def damped_solve(J, error, singular_threshold: float = 0.02, max_damping: float = 0.02, rank: int | None = None):
     """``J^+ error`` with the damped pseudo-inverse, without forming it; returns (x, sigma).
 
-    Same result as ``damped_pseudo_inverse(J)[0] @ error`` (the fast path of the servo law).
+    Same result as ``damped_pseudo_inverse(J, ..., rank)[0] @ error`` (the fast path of the servo law).
     """
     J = np.asarray(J, dtype=float)
     m, n = J.shape
     if m < n:
-        J_pinv, sigma = damped_pseudo_inverse(J, singular_threshold, max_damping)
+        J_pinv, sigma = damped_pseudo_inverse(J, singular_threshold, max_damping, rank)
         return J_pinv @ error, sigma
     eig, V = _normal_eigen(J)
-    d = eig + _damping(eig[-1], eig[0], singular_threshold, max_damping)
     y = V.T @ (J.T @ error)
-    return V @ np.divide(y, d, out=np.zeros_like(y), where=d > 0), np.sqrt(eig[::-1])
+    return V @ (_inverse_squares(eig, singular_threshold, max_damping, rank) * y), np.sqrt(eig[::-1])
 
 
 def scale_to_limits(qdot, velocity_limits) -> tuple[np.ndarray, float]:
@@ -249,7 +291,7 @@ class LawOutput(NamedTuple):
 
 
 def servo_law(J, error, gain: float = 4.0, singular_threshold: float = 0.002, max_damping: float = 0.005,
-              velocity_limits=None) -> LawOutput:
+              velocity_limits=None, rank: int | None = None, null_motion=None) -> LawOutput:
     """Joint velocities ``-gain J^+ (s - s*)`` (eq. 47), damped and limited: the controller's law.
 
     Parameters
@@ -264,6 +306,10 @@ def servo_law(J, error, gain: float = 4.0, singular_threshold: float = 0.002, ma
         See :func:`damped_pseudo_inverse`.
     velocity_limits : float or ndarray, shape (n,), optional
         Per-joint limits (inf = none); the whole vector is scaled so that none is exceeded.
+    rank : int, optional
+        The task rank (:func:`task_rank`; None: n): a redundant arm's null space is left out.
+    null_motion : ndarray, shape (n,), optional
+        A secondary joint velocity (e.g. :func:`null_space_motion`) added before the velocity limits.
 
     Returns
     -------
@@ -281,9 +327,41 @@ def servo_law(J, error, gain: float = 4.0, singular_threshold: float = 0.002, ma
     J, e = _check_system(J, error)
     if not np.isfinite(gain) or gain <= 0:
         raise InputError(f'gain must be positive, got {gain}')
-    x, sigma = damped_solve(J, e, singular_threshold, max_damping)
-    qdot, scale = scale_to_limits(-gain * x, velocity_limits)
+    x, sigma = damped_solve(J, e, singular_threshold, max_damping, rank)
+    qdot = -gain * x
+    if null_motion is not None:
+        qdot = qdot + np.asarray(null_motion, dtype=float)
+    qdot, scale = scale_to_limits(qdot, velocity_limits)
     return LawOutput(qdot, scale, sigma)
+
+
+def null_space_motion(J, q, q_rest, gain: float, rank: int) -> np.ndarray:
+    """The secondary task ``(I - J^+ J) gain (q_rest - q)``: a joint velocity toward ``q_rest`` within
+    the null space of J's ``rank`` leading singular directions, which changes no image feature to first
+    order (Siciliano 1990). Zero for ``rank >= n`` or ``gain == 0``.
+
+    Parameters
+    ----------
+    J : ndarray, shape (m, n)
+    q, q_rest : ndarray, shape (n,)
+        The joint values and the rest configuration (rad or m).
+    gain : float
+        >= 0, 1/s.
+    rank : int
+        The task rank r: the null space is spanned by the ``n - r`` smallest right singular vectors.
+
+    >>> J = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    >>> null_space_motion(J, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0], 2.0, 2).tolist()
+    [0.0, 0.0, 2.0]
+    """
+    J = np.asarray(J, dtype=float)
+    n = J.shape[1]
+    if gain == 0 or rank >= n:
+        return np.zeros(n)
+    _, _, Vt = np.linalg.svd(J, full_matrices=True)
+    N = Vt[rank:].T                                       # (n, n - r): the null directions
+    dq = np.asarray(q_rest, dtype=float) - np.asarray(q, dtype=float)
+    return gain * (N @ (N.T @ dq))
 
 
 @dataclass(frozen=True)
@@ -336,10 +414,11 @@ def slow_down(fraction: float) -> float:
 
 
 def moving_toward_singularity(jacobian_at: Callable[[np.ndarray], np.ndarray], q, qdot, cond: float,
-                              step: float = 1e-3) -> bool:
+                              step: float = 1e-3, rank: int | None = None) -> bool:
     """Whether a small step along ``qdot`` from ``q`` raises cond(J) above ``cond``.
 
-    ``jacobian_at(q)`` gives J at joint values q; a step of ``step`` (rad or m) on the fastest joint.
+    ``jacobian_at(q)`` gives J at joint values q; a step of ``step`` (rad or m) on the fastest joint;
+    ``rank``: the task rank of :func:`condition_number`.
     A failed evaluation counts as approaching (the safe side); a zero command approaches nothing
     it was not at already, and counts as approaching too (so that a halt threshold still halts).
     """
@@ -348,7 +427,7 @@ def moving_toward_singularity(jacobian_at: Callable[[np.ndarray], np.ndarray], q
     if not peak > 0:
         return True
     try:
-        return not condition_number(jacobian_at(np.asarray(q, dtype=float) + step * qdot / peak)) < cond
+        return not condition_number(jacobian_at(np.asarray(q, dtype=float) + step * qdot / peak), rank=rank) < cond
     except ProjectiveServoError:
         return True
 

@@ -37,13 +37,17 @@ from .errors import InputError
 from .joints import JOINT_TYPES
 from .settings import setting
 
-__all__ = ['PROFILE_KEYS', 'RobotProfile', 'RobotProfileError', 'acceleration_limits_setting',
+__all__ = ['PROFILE_KEYS', 'PROFILE_SERVO_KEYS', 'RobotProfile', 'RobotProfileError', 'acceleration_limits_setting',
            'joint_types_setting', 'joints_setting', 'position_limit_setting', 'robot_name_setting',
            'trial_move_duration', 'velocity_limits_setting']
 
 #: the parameters a profile may set
 PROFILE_KEYS = ('robot_name', 'joints', 'joint_types', 'velocity_limits', 'acceleration_limits',
                 'position_limits_lower', 'position_limits_upper', 'amplitudes')
+#: servo settings a profile may also set, because they depend on the arm: the joint-limit margins in the
+#: joints' own units (rad, m), and the task rank of an arm whose axes leave a tool direction unreachable
+#: (projective_servo.servo_config.ServoConfig checks them; the calibrator does not declare them)
+PROFILE_SERVO_KEYS = ('limit_slow_margin', 'limit_halt_margin', 'task_rank')
 DEFAULT_JOINTS = ('joint1', 'joint2', 'joint3', 'joint4', 'joint5', 'joint6')
 
 
@@ -165,13 +169,14 @@ class RobotProfile:
     def from_parameters(cls, values: dict, source: str = '') -> RobotProfile:
         """A profile from a ``ros__parameters`` mapping; unknown keys are refused, naming them."""
         name = str(values.get('robot_name') or Path(source).stem or 'unnamed')
-        extra = sorted(set(values) - set(PROFILE_KEYS))
+        extra = sorted(set(values) - set(PROFILE_KEYS) - set(PROFILE_SERVO_KEYS))
         where = f" ({source})" if source else ''
         if extra:
             raise RobotProfileError(f"robot profile '{name}'{where}: unknown field(s) {extra}; "
-                                    f'a profile may set {list(PROFILE_KEYS)}')
+                                    f'a profile may set {list(PROFILE_KEYS + PROFILE_SERVO_KEYS)}')
         if 'joints' not in values:
             raise RobotProfileError(f"robot profile '{name}'{where}: joints: missing")
+        _check_servo_keys(f"robot profile '{name}'{where}", values, len(values['joints']))
         kwargs = {k: tuple(values[k]) if values.get(k) is not None else None for k in PROFILE_KEYS[2:]}
         kwargs['joint_types'] = kwargs['joint_types'] or ()
         kwargs['amplitudes'] = kwargs['amplitudes'] or ()
@@ -193,6 +198,17 @@ class RobotProfile:
         names = list(names)
         if names != list(self.joints):
             raise RobotProfileError(f'{self.label}: joints {list(self.joints)} do not match {what} {names}')
+
+
+def _check_servo_keys(label: str, values: dict, n: int) -> None:
+    """The servo settings of a profile (:data:`PROFILE_SERVO_KEYS`): margins per joint, a task rank."""
+    for key in ('limit_slow_margin', 'limit_halt_margin'):
+        if key in values:
+            _per_joint(label, key, values[key], n, positive=key == 'limit_slow_margin')
+    rank = values.get('task_rank')
+    if rank is not None and (isinstance(rank, bool) or not isinstance(rank, int) or not 0 <= rank <= min(n, 6)):
+        raise RobotProfileError(f'{label}: task_rank: expected an integer in [0, {min(n, 6)}] (0 = automatic), '
+                                f'got {rank!r}')
 
 
 def _profile_parameters(text: str) -> dict:

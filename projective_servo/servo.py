@@ -55,6 +55,7 @@ from .control import (
     image_error,
     joint_limit_scaling,
     moving_toward_singularity,
+    null_space_motion,
     servo_law,
     singularity_scaling,
     visible_markers,
@@ -106,6 +107,7 @@ class ServoController:
         self.goal_configuration: np.ndarray | None = None
         self._goal_q_given = False
         self._started_at = -math.inf
+        self._rest: np.ndarray | None = None     # joint values at the start (the null-space task's rest)
         self.state = ServoState.IDLE
         self.message = ServoState.IDLE.description
         self.iteration = 0
@@ -244,6 +246,9 @@ class ServoController:
             self.goal_configuration = self._to_config(q_fit)
         self.iteration = 0
         self._started_at = -math.inf if now is None else float(now)
+        rest = None if q_measured is None else np.asarray(q_measured, dtype=float).reshape(-1)
+        self._rest = rest.copy() if rest is not None and rest.shape == (self.config.n_joints,) and \
+            np.isfinite(rest).all() else None
         self._motion.start(now)
         self._reset_histories()
         self._set_state(ServoState.RUNNING, ServoState.RUNNING.description)
@@ -458,12 +463,12 @@ class ServoController:
             scaled = self.config.scaled_velocity_limits
             limits = None if scaled is None else self._to_model(scaled)
             law = servo_law(J, error, gain, self.config.singular_threshold, self.config.max_damping,
-                            limits)                                                  # 3. the law (47)
+                            limits, self.config.rank, self._null_motion(J, q, running))  # 3. the law (47)
         except ProjectiveServoError as exc:
             if running:
                 return self._halt(ServoState.HALTED_INVALID_INPUT, str(exc), markers_used=used)
             return self._idle_output()
-        cond = condition_number(J_current, law.sigma if J is J_current else None)
+        cond = condition_number(J_current, law.sigma if J is J_current else None, self.config.rank)
         figures = {'error': error, 'error_rms_px': rms, 'error_max_px': peak, 'condition_number': cond,
                    'markers_used': used, 'compensated': compensate is not None}
         if not running:
@@ -498,6 +503,15 @@ class ServoController:
             return None
         return self._to_model(q_image)
 
+    def _null_motion(self, J, q, running: bool) -> np.ndarray | None:
+        """A redundant arm's secondary task toward the joint values at the start (model order), or None."""
+        if not running or self.config.null_space_gain == 0 or self.config.rank >= self.config.n_joints:
+            return None
+        if self._rest is None:
+            self._rest = q.copy()
+        return null_space_motion(J, self._to_model(q), self._to_model(self._rest), self.config.null_space_gain,
+                                 self.config.rank)
+
     def _jacobians(self, q, used: tuple) -> tuple[np.ndarray, np.ndarray]:
         """(J the law uses, J at the measured joint values): eq. (46), by ``config.jacobian``."""
         J_current = self.model.image_jacobian(self._to_model(q), list(used))
@@ -524,7 +538,8 @@ class ServoController:
         singularity = Scaling()
         if cond > cfg.singularity_slow_threshold:
             approaching = moving_toward_singularity(
-                lambda qq: self.model.image_jacobian(self._to_model(qq), list(used)), q, qdot, cond)
+                lambda qq: self.model.image_jacobian(self._to_model(qq), list(used)), q, qdot, cond,
+                rank=cfg.rank)
             singularity = singularity_scaling(cond, approaching, cfg.singularity_slow_threshold,
                                               cfg.singularity_halt_threshold)
         limits = Scaling()

@@ -16,7 +16,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .control import AdaptiveGain, JacobianMode
+from .control import AdaptiveGain, JacobianMode, task_rank
 from .errors import InputError
 from .robot import acceleration_limits_setting, joints_setting, position_limit_setting, velocity_limits_setting
 from .settings import setting
@@ -74,6 +74,14 @@ class ServoConfig:
         'current' | 'desired' | 'mean' (:class:`JacobianMode`).
     singular_threshold, max_damping : float
         Damped least squares (fractions of the largest singular value; see ``control``).
+    task_rank : int or None
+        Independent tool motions the joints give the images (:func:`~projective_servo.control.task_rank`):
+        None = ``min(n, 6)``; fewer for an arm whose axes leave a direction unreachable. A redundant
+        arm's ``n - task_rank`` null directions are left out of the law and of cond(J).
+    null_space_gain : float
+        >= 0 (1/s): the secondary task ``(I - J^+ J) k (q_start - q)`` of a redundant arm, a drift
+        back toward the joint values at the start that the images do not see; 0 = off (the
+        minimum-norm motion).
     velocity_limits : tuple (n,) or None
         |qdot_k| limits, rad/s or m/s (inf = none for that joint, None = none); the whole vector is
         scaled to respect them. 1 rad/s (or m/s) by default: nothing moves fast unless asked.
@@ -137,6 +145,11 @@ class ServoConfig:
                                         'sigma_max', range=(1e-9, 1.0))
     max_damping: float = setting(0.005, 'damped least squares: damping at an exact singularity, x sigma_max',
                                  range=(1e-9, 1.0))
+    task_rank: int | None = setting(None, 'independent tool motions the joints give the images: 0 = automatic, '
+                                    'min(joints, 6); a redundant arm\'s remaining directions are its null space',
+                                    kind='int', range=(0, 6))
+    null_space_gain: float = setting(0.0, 'redundant arm: gain (1/s) of the null-space drift back toward the joint '
+                                     'values at the start, (I - J^+ J) k (q_start - q); 0 = off', range=(0.0, 1e3))
     velocity_limits: tuple | None = velocity_limits_setting()
     position_lower: tuple | None = position_limit_setting('lower')
     position_upper: tuple | None = position_limit_setting('upper')
@@ -211,6 +224,15 @@ class ServoConfig:
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
             raise ServoConfigError(f'stall_frames: must be an integer >= 0 (0 = off), got {v!r}')
         put('stall_frames', int(v))
+        if self.task_rank is not None:
+            v = self.task_rank
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v <= 6:
+                raise ServoConfigError(f'task_rank: must be an integer in [0, 6] (0 = automatic), got {v!r}')
+            put('task_rank', int(v) if v else None)
+        v = self.null_space_gain
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise ServoConfigError(f'null_space_gain: must be a finite number >= 0, got {v!r}')
+        put('null_space_gain', float(v))
         if self.min_markers is not None:
             v = self.min_markers
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum_markers(n):
@@ -245,6 +267,11 @@ class ServoConfig:
     @property
     def n_joints(self) -> int:
         return len(self.joints)
+
+    @property
+    def rank(self) -> int:
+        """The task rank the law uses (:func:`~projective_servo.control.task_rank`)."""
+        return task_rank(self.n_joints, self.task_rank)
 
     @property
     def required_markers(self) -> int:

@@ -166,10 +166,40 @@ def node_specs(args, out: Path, joints, task: str) -> list:
     specs.append(NodeSpec('calibrator_node', {'model_path': str(out / 'MODEL.yaml'),
                                               'image_size': _image_size(args.scene), **sim_time},
                           extra_params_files=profile))
-    servo_params = {'input_timeout': args.input_timeout, **sim_time}     # input ages on the simulator's clock
+    # input ages on the simulator's clock; the goal's 10 frames may take more than 5 s of wall time when the
+    # loaded machine renders at a few frames per second (the KUKA scene at load 15: 9 frames in 5 s)
+    servo_params = {'input_timeout': args.input_timeout, 'capture_timeout': 30.0, **sim_time}
     servo_params.update(_servo_params(args.servo_param))
     specs.append(NodeSpec('servo_node', servo_params, extra_params_files=profile))
     return specs
+
+
+def joint_drift(model_path: Path, profile: Path, q_start, q_goal, q_final) -> dict:
+    """The final joint error split by the learned model's Jacobian at the goal: the part the images see
+    (its row space) and a redundant arm's null-space part, with the null-space motion of the servo.
+
+    Joint units (rad or m). The task rank is the profile's ``task_rank``, else ``min(n, 6)``
+    (:func:`~projective_servo.control.task_rank`).
+    """
+    import numpy as np
+    import yaml
+
+    from ..control import task_rank
+    from ..model import ProjectiveModel
+    if not q_goal or not q_final:
+        return {}
+    values = next(iter(yaml.safe_load(Path(profile).read_text()).values()))['ros__parameters']
+    model = ProjectiveModel.load(model_path)
+    rank = task_rank(len(q_goal), values.get('task_rank'))
+    _, _, Vt = np.linalg.svd(model.image_jacobian(np.asarray(q_goal, dtype=float)))
+    null = Vt[rank:].T
+    error = np.subtract(q_final, q_goal)
+    moved = np.subtract(q_final, q_start)
+    error_null = null @ (null.T @ error)
+    return {'task_rank': rank, 'joint_error': error.round(6).tolist(),
+            'joint_error_seen': (error - error_null).round(6).tolist(),
+            'joint_error_null': error_null.round(6).tolist(),
+            'null_space_motion': float(np.linalg.norm(null.T @ moved))}
 
 
 def run(args) -> int:
@@ -193,6 +223,12 @@ def run(args) -> int:
         outcome = _drive(launcher, q_start, q_goal, joints, args.servo_timeout)
     summary = {'task': task, 'joints': joints, 'q_start': list(map(float, q_start)), **outcome.__dict__,
                'joint_error_deg': outcome.joint_error_deg}
+    if (out / 'MODEL.yaml').is_file() and outcome.q_final:
+        try:
+            summary['joint_drift'] = joint_drift(out / 'MODEL.yaml', _robot_profile(args.scene, out),
+                                                 list(map(float, q_start)), outcome.q_goal, outcome.q_final)
+        except ProjectiveServoError as exc:
+            print(f'demo: joint drift not computed: {exc}')
     (out / 'demo.json').write_text(json.dumps(summary, indent=2))
     if not args.no_record and not args.no_analyze:
         try:

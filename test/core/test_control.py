@@ -15,10 +15,12 @@ from projective_servo.control import (
     image_error,
     joint_limit_scaling,
     moving_toward_singularity,
+    null_space_motion,
     scale_to_limits,
     servo_law,
     singularity_scaling,
     slow_down,
+    task_rank,
     visible_markers,
 )
 from projective_servo.errors import InputError
@@ -47,6 +49,65 @@ def test_zero_reference_singularity_is_bounded():
     assert np.isfinite(damped).all()
     # the damped law still reduces the error to first order
     assert np.linalg.norm(e + J @ damped) < np.linalg.norm(e)
+
+
+def _redundant_jacobian(rng, rows=28, n=7, rank=6, noise=0.0):
+    """J (rows, n) of rank ``rank`` (a redundant arm's image Jacobian), plus ``noise`` x sigma_max."""
+    U, _ = np.linalg.qr(rng.normal(size=(rows, rows)))
+    V, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    sigma = np.concatenate([np.linspace(400.0, 40.0, rank), np.zeros(n - rank)])
+    J = U[:, :n] @ np.diag(sigma) @ V.T
+    return J + noise * 400.0 * rng.normal(size=J.shape), V[:, rank:]
+
+
+def test_redundant_arm_law_leaves_the_null_space_out():
+    """7 joints, 6 tool motions: with the task rank, cond(J) is finite, the command is the
+    minimum-norm solution (no motion along the null directions), and it reduces the error as the
+    plain pseudo-inverse does; without it, cond(J) is infinite (the servo would halt)."""
+    rng = np.random.default_rng(5)
+    J, _ = _redundant_jacobian(rng, noise=1e-7)
+    null = np.linalg.svd(J)[2][6:].T                       # the noisy J's own null direction
+    e = J @ rng.normal(size=7) + 0.01 * rng.normal(size=28)
+    assert condition_number(J) > 1e5
+    assert condition_number(J, rank=task_rank(7)) == pytest.approx(10.0, rel=1e-3)
+    out = servo_law(J, e, gain=1.0, rank=6)
+    assert np.abs(null.T @ out.qdot).max() < 1e-9 * np.abs(out.qdot).max()
+    exact = np.linalg.pinv(J, rcond=1e-4) @ e
+    np.testing.assert_allclose(-out.qdot, exact, rtol=1e-6, atol=1e-9)
+    x, _ = damped_solve(J, e, 0.002, 0.005, rank=6)
+    J_pinv, _ = damped_pseudo_inverse(J, 0.002, 0.005, rank=6)
+    np.testing.assert_allclose(x, J_pinv @ e, rtol=1e-9, atol=1e-12)
+
+
+def test_redundant_arm_damping_follows_sigma_r():
+    """The damping looks at the task's smallest singular value, not the null space's zero: a
+    well-conditioned task gets none (the law equals the truncated pseudo-inverse)."""
+    rng = np.random.default_rng(6)
+    J, _ = _redundant_jacobian(rng)
+    e = rng.normal(size=28)
+    undamped = np.linalg.pinv(J, rcond=1e-6) @ e
+    np.testing.assert_allclose(damped_solve(J, e, 0.02, 0.02, rank=6)[0], undamped, rtol=1e-8, atol=1e-12)
+    full = damped_solve(J, e, 0.02, 0.02)[0]               # rank n: damped by the null space's zero
+    assert np.linalg.norm(full - undamped) > 1e-3 * np.linalg.norm(undamped)
+
+
+def test_null_space_motion_moves_no_feature():
+    rng = np.random.default_rng(7)
+    J, null = _redundant_jacobian(rng)
+    q, q_rest = rng.normal(size=7), rng.normal(size=7)
+    dq = null_space_motion(J, q, q_rest, 0.5, rank=6)
+    assert np.linalg.norm(J @ dq) < 1e-9 * np.linalg.norm(J) * np.linalg.norm(dq)
+    np.testing.assert_allclose(dq, 0.5 * null @ (null.T @ (q_rest - q)), rtol=1e-9, atol=1e-12)
+    assert np.abs(dq).max() > 0
+    assert not null_space_motion(J, q, q_rest, 0.5, rank=7).any()
+    assert not null_space_motion(J, q, q_rest, 0.0, rank=6).any()
+    law = servo_law(J, np.zeros(28), gain=1.0, rank=6, null_motion=dq)
+    np.testing.assert_allclose(law.qdot, dq, rtol=1e-12)
+
+
+def test_task_rank():
+    assert [task_rank(n) for n in (1, 6, 7, 8)] == [1, 6, 6, 6]
+    assert task_rank(7, 5) == 5 and task_rank(4, 5) == 4 and task_rank(7, 0) == 6
 
 
 def test_damping_is_continuous_at_threshold():

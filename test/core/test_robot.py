@@ -2,9 +2,11 @@
 the trial-motion time law."""
 import numpy as np
 import pytest
+import yaml
 
 from projective_servo.resources import config_dir
 from projective_servo.robot import RobotProfile, RobotProfileError, trial_move_duration
+from projective_servo.servo_config import ServoConfig
 
 PROFILES = sorted((config_dir() / 'robots').glob('*.yaml'))
 GOOD = """/**:
@@ -52,6 +54,12 @@ def test_the_shipped_profiles_match_their_scenes():
     (('amplitudes: [0.5, 0.1]', 'amplitudes: [7.0, 0.1]'), r"larger than the joint range for joints \['a'\]"),
     (('    amplitudes: [0.5, 0.1]\n', '    amplitudes: [0.5, 0.1]\n    gain: 3.0\n'), r"unknown field\(s\) \['gain'\]"),
     (('/**:', 'servo:'), "expected '/\\*\\*: ros__parameters:'"),
+    (('    amplitudes: [0.5, 0.1]\n', '    amplitudes: [0.5, 0.1]\n    limit_slow_margin: [0.1, 0.0]\n'),
+     'limit_slow_margin: expected positive numbers'),
+    (('    amplitudes: [0.5, 0.1]\n', '    amplitudes: [0.5, 0.1]\n    limit_halt_margin: [0.1, 0.0, 0.0]\n'),
+     'limit_halt_margin: expected 1 or 2 values'),
+    (('    amplitudes: [0.5, 0.1]\n', '    amplitudes: [0.5, 0.1]\n    task_rank: 3\n'),
+     r'task_rank: expected an integer in \[0, 2\]'),
 ])
 def test_a_bad_profile_is_refused_naming_the_file_and_the_field(tmp_path, edit, match):
     path = tmp_path / 'two.yaml'
@@ -59,6 +67,23 @@ def test_a_bad_profile_is_refused_naming_the_file_and_the_field(tmp_path, edit, 
     with pytest.raises(RobotProfileError, match=match) as info:
         RobotProfile.load(path)
     assert str(path) in str(info.value)
+
+
+def test_a_profile_may_set_the_servo_settings_that_depend_on_the_arm(tmp_path):
+    """Limit margins in the joints' units and the task rank (PROFILE_SERVO_KEYS): the prismatic arm's
+    margins are millimetres on its prismatic joints, its task rank 5; the servo takes them."""
+    path = tmp_path / 'two.yaml'
+    path.write_text(GOOD + '    limit_slow_margin: [0.1, 0.01]\n    limit_halt_margin: [0.02, 0.002]\n'
+                    '    task_rank: 1\n')
+    assert RobotProfile.load(path).joints == ('a', 'b')
+    values = yaml.safe_load((config_dir() / 'robots' / 'prismatic_arm.yaml').read_text())['/**']['ros__parameters']
+    profile = RobotProfile.load(config_dir() / 'robots' / 'prismatic_arm.yaml')
+    cfg = ServoConfig(joints=profile.joints, position_lower=profile.position_limits_lower,
+                      position_upper=profile.position_limits_upper, limit_slow_margin=values['limit_slow_margin'],
+                      limit_halt_margin=values['limit_halt_margin'], task_rank=values['task_rank'])
+    prismatic = [k for k, t in enumerate(profile.joint_types) if t == 'prismatic']
+    ranges = np.subtract(profile.position_limits_upper, profile.position_limits_lower)
+    assert cfg.rank == 5 and all(cfg.limit_slow_margin[k] <= 0.1 * ranges[k] for k in prismatic)
 
 
 def test_a_binary_profile_is_refused_not_a_traceback(tmp_path):
