@@ -13,6 +13,8 @@ import numpy as np
 
 from projective_servo.observations import Observations
 
+from .synthetic import look_at as extrinsics_looking_at
+
 DEG = np.pi / 180
 
 
@@ -24,15 +26,8 @@ def _rodrigues(w, theta):
 
 def look_at(center, target, f=1000.0, size=(768, 576), up=(0, 0, 1)):
     """3x4 pinhole camera at ``center`` looking at ``target`` (x right, y down in the image)."""
-    center, target = np.asarray(center, float), np.asarray(target, float)
-    z = target - center
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
     K = np.array([[f, 0, size[0] / 2], [0, f, size[1] / 2], [0, 0, 1]])
-    return K @ np.hstack([R, -R @ center[:, None]])
+    return K @ extrinsics_looking_at(center, target, up)
 
 
 @dataclass

@@ -10,6 +10,8 @@ import numpy as np
 from projective_servo.calibration.protocol import default_amplitudes, trial_poses
 from projective_servo.observations import Observations
 
+from .scenes import held_out_rms
+
 
 class SimRig:
     """A sim_bridge world (no rendering) with a zero reference and trial amplitudes."""
@@ -62,14 +64,8 @@ class SimRig:
         return self.clamp(self.zero_reference + scale * u * self.amplitudes)
 
     def held_out_rms(self, model, poses):
-        errs = []
-        for q in poses:
-            pl, pr = model.predict(q)
-            tl, tr = self.project(q)
-            errs.append(np.concatenate([(pl - tl).ravel(), (pr - tr).ravel()]))
-        e = np.concatenate(errs)
-        e = e[np.isfinite(e)]
-        return float(np.sqrt(np.mean(e ** 2)))
+        """RMS pixel error of ``model`` against the true projections at ``poses``."""
+        return held_out_rms(model, self, poses)
 
     def truth_state(self):
         """The true shared-rig state: cameras, unit twists and markers in the world frame."""
