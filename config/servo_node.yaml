@@ -27,8 +27,9 @@ servo:
     limit_halt_margin: [0.02]      # ... and halt at this one
     singularity_slow_threshold: 300.0    # cond(J) (px/rad): slow down toward higher cond above this ...
     singularity_halt_threshold: 3000.0   # ... and halt at this one
-    # override: the fraction of velocity_limits the servo uses, 0.25 instead of 1: no overshoot on the default task
-    velocity_scale: 0.25
+    # override: the fraction of velocity_limits the servo uses, 0.15 instead of 1: the least overshoot measured
+    # on the live graph (doc/latency_compensation.md)
+    velocity_scale: 0.15
     latency_compensation: true     # servo on s + m(q_now) - m(q at the image stamp) (doc/latency_compensation.md)
     # override: s on this node's clock (simulated time with use_sim_time); holds on a loaded 2-core machine
     input_timeout: 0.5

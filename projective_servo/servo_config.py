@@ -98,7 +98,7 @@ class ServoConfig:
     velocity_scale : float
         The fraction of ``velocity_limits`` the servo may use, 0 < scale <= 1 (MoveIt Servo's
         velocity scaling, kept apart from the robot's hardware limits). 1 here (the law as the
-        paper runs it); the node's config/servo_node.yaml sets 0.25, what keeps the default task
+        paper runs it); the node's config/servo_node.yaml sets 0.15, what keeps the default task
         free of overshoot on the live graph (doc/latency_compensation.md).
     acceleration_limits : tuple (n,) or None
         |d qdot_k / dt| limits, rad/s^2 or m/s^2 (inf = none): the command changes by at most
@@ -163,7 +163,7 @@ class ServoConfig:
     singularity_halt_threshold: float = setting(3000.0, 'cond(J) at which motion toward higher cond halts the '
                                                 'servo', range=(1.0, 1e12))
     velocity_scale: float = setting(1.0, 'the fraction of velocity_limits the servo uses (MoveIt Servo\'s velocity '
-                                    'scaling, apart from the hardware limits; config/servo_node.yaml: 0.25, what '
+                                    'scaling, apart from the hardware limits; config/servo_node.yaml: 0.15, what '
                                     'keeps the default task free of overshoot)', range=(1e-6, 1.0))
     acceleration_limits: tuple | None = acceleration_limits_setting()
     latency_compensation: bool = setting(True, 'servo on the features predicted at the command time, s + m(q_now) '

@@ -133,7 +133,7 @@ class ServoNodeSettings:
 SETTINGS = (ServoConfig, ServoNodeSettings)
 #: values of config/servo_node.yaml that differ from the declared defaults on purpose, and why
 CONFIG_OVERRIDES = {
-    'velocity_scale': 'what keeps the default task free of overshoot on the live graph, measured '
+    'velocity_scale': 'the least overshoot of the default task on the live graph, measured '
                       '(doc/latency_compensation.md); 1 in the Python API, the law as the paper runs it',
     'input_timeout': 'what a loaded 2-core machine does not trip while a stopped camera still halts within it '
                      '(doc/latency_compensation.md)',
