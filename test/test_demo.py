@@ -43,6 +43,15 @@ def test_demo_calibrates_teaches_and_converges(ros_domain, tmp_path, mode, sigma
     error = np.abs(np.subtract(summary['q_final'], summary['q_goal']))
     assert (error < 4 * bound).all(), f'joint errors {np.degrees(error)} deg vs bound {np.degrees(bound)} deg'
 
+    # how the servo moved, against the taught configuration, beside the synchronous study (doc/live_loop.md)
+    loop = summary['loop']
+    assert loop['goal_configuration'].startswith('given') and loop['settling_s'] > 0
+    assert len(loop['overshoot']) == len(summary['joints']) and loop['deviation_px'] > 0
+    assert summary['synchronous']['state'] == 'converged' and summary['synchronous']['deviation_px'] > 0
+    stages = summary['latency_by_stage_ms']
+    assert {'features', 'command'} <= set(stages) and (mode == 'ideal_features') != ('image_left' in stages)
+    assert stages['features']['median'] <= stages['command']['median']
+
     # the offline analysis of the run's bag agrees with what the nodes did
     report = out / 'report'
     assert (report / 'report.md').is_file() and (report / 'fig5_error.png').stat().st_size > 1000

@@ -21,6 +21,8 @@ The two phases of the paper are found from what the nodes published, never from 
 """
 from __future__ import annotations
 
+import logging
+import struct
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,9 +30,12 @@ import numpy as np
 from .. import topics
 from ..errors import BagError, InputError, ProjectiveServoError
 from ..features import StereoFeatures, unpack_points
-from .reader import BagInfo, BagReader
+from .reader import BagInfo, BagReader, DecodedMessage
+
+_log = logging.getLogger('projective_servo.bag')
 
 __all__ = [
+    'IMAGE_TOPICS',
     'TOPICS',
     'ClockTrack',
     'CommandTrack',
@@ -39,6 +44,7 @@ __all__ = [
     'RunData',
     'acquisition_observations',
     'acquisition_window',
+    'header_stamp_of_cdr',
     'load_run',
     'observations_from_bag',
     'stationary_segments',
@@ -57,6 +63,10 @@ TOPICS = {
     'calibrator_status': topics.private(topics.CALIBRATOR_NODE, topics.STATUS),
     'clock': topics.CLOCK,
 }
+
+#: the camera images, of which only the header stamps are read
+IMAGE_TOPICS = (topics.LEFT_IMAGE, topics.RIGHT_IMAGE)
+
 
 def _stamp(header) -> float:
     return header.stamp.sec + header.stamp.nanosec * 1e-9
@@ -152,6 +162,8 @@ class RunData:
     path : the bag directory
     clock : ClockTrack or None         ``/clock`` (the simulator's time), if recorded
     bag : BagInfo                      the bag's state after the read: damaged chunks, missing messages
+    image_stamps : dict of image topic -> (stamps s, log_times ns)  the camera images' header stamps and
+        receive times (read from the serialized header, the pixels are never decoded)
     """
 
     features: FeatureTrack | None
@@ -166,6 +178,7 @@ class RunData:
     path: object = None
     clock: ClockTrack | None = None
     bag: BagInfo | None = None
+    image_stamps: dict = field(default_factory=dict)
 
     def stamp_of_log_time(self, log_times) -> np.ndarray:
         """Receive times (ns) -> the stamp axis (s), interpolated through the joint states."""
@@ -179,6 +192,18 @@ class RunData:
         out = np.interp(log_times, lt, st)
         out = np.where(log_times < lt[0], st[0] + (log_times - lt[0]) * slope, out)
         return np.where(log_times > lt[-1], st[-1] + (log_times - lt[-1]) * slope, out)
+
+
+def header_stamp_of_cdr(data: bytes) -> float:
+    """The header stamp (s) of a serialized message whose first field is a ``std_msgs/Header``.
+
+    CDR: a 4-byte encapsulation header (byte 1: 1 little-endian, 0 big-endian), then the stamp's
+    ``int32 sec`` and ``uint32 nanosec``. NaN for bytes too short to hold them.
+    """
+    if len(data) < 12:
+        return float('nan')
+    sec, nsec = struct.unpack('<iI' if data[1] & 1 else '>iI', data[4:12])
+    return sec + nsec * 1e-9
 
 
 def _features(messages) -> FeatureTrack | None:
@@ -246,8 +271,18 @@ def load_run(path, topics: dict | None = None) -> RunData:
     # one pass over the bag for every topic of interest (images are never decoded)
     by_topic: dict[str, list] = {names[k]: [] for k in names}
     present = [t for t in by_topic if t in reader.info.topics]
-    for m in reader.messages(present):
-        by_topic[m.topic].append(m)
+    image_topics = [t for t in IMAGE_TOPICS if t in reader.info.topics]
+    images: dict[str, list] = {t: [] for t in image_topics}
+    for raw in reader.raw_messages([t for t in present if reader.decodable(t)] + image_topics):
+        if raw.topic in images:  # only the header stamp of an image
+            images[raw.topic].append((header_stamp_of_cdr(raw.data), raw.log_time))
+            continue
+        try:
+            msg = reader.decode(raw)
+        except BagError as exc:
+            _log.warning('bag %s: skipping a message: %s', reader.path, exc)
+            continue
+        by_topic[raw.topic].append(DecodedMessage(raw.topic, raw.msgtype, raw.log_time, raw.publish_time, msg))
     if reader.info.damage:
         reader.verify()  # damaged chunks met on the way: count exactly what is lost, on every topic
     feats = _features(by_topic[names['features']])
@@ -287,8 +322,10 @@ def load_run(path, topics: dict | None = None) -> RunData:
     clock = ClockTrack(np.array([m.log_time for m in clock_msgs], dtype=np.int64),
                        np.array([m.msg.clock.sec * 1_000_000_000 + m.msg.clock.nanosec for m in clock_msgs],
                                 dtype=np.int64)) if clock_msgs else None
+    image_stamps = {t: (np.array([st for st, _lt in rows], float), np.array([lt for _st, lt in rows], np.int64))
+                    for t, rows in images.items() if rows}
     return RunData(feats, joints, vel, traj, models, errs, status, goals, skipped, reader.info.path, clock,
-                   reader.info)
+                   reader.info, image_stamps)
 
 
 def stationary_segments(joints: JointTrack, position_tol: float = 1e-4, velocity_tol: float = 1e-3,

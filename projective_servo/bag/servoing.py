@@ -14,9 +14,11 @@ import numpy as np
 
 from ..errors import BagError
 from ..features import StereoFeatures
+from .extract import IMAGE_TOPICS as TOPICS_IMAGES
 from .extract import TOPICS, CommandTrack, FeatureTrack, JointTrack, RunData
 
-__all__ = ['WALL_CLOCK_AGREEMENT_S', 'ServoPhase', 'capture_log_times', 'servo_phase', 'servo_window']
+__all__ = ['GOAL_CAPTURED', 'STAGES', 'WALL_CLOCK_AGREEMENT_S', 'ServoPhase', 'capture_log_times', 'goal_configuration',
+           'phase_errors', 'phase_quality', 'servo_phase', 'servo_window', 'stage_latencies']
 
 #: header stamps within this many seconds of their receive times are on the recorder's (wall) clock
 WALL_CLOCK_AGREEMENT_S = 10.0
@@ -245,3 +247,89 @@ def servo_phase(run: RunData) -> ServoPhase:
                       CommandTrack(in_window, [c for c, k in zip(vel.values, cmask) if k]), errors, norms,
                       run.stamp_of_log_time(errors.log_times) if len(errors) else np.zeros(0),
                       feats.frame(0), goal, source, lat, final_state, stamp_lat, stamp_clock)
+
+
+#: the start of the servo's status message after ~/capture_goal succeeded (projective_servo.goal)
+GOAL_CAPTURED = 'goal captured'
+
+
+def goal_configuration(run: RunData, phase: ServoPhase, q_goal=None) -> tuple[np.ndarray | None, str]:
+    """The goal configuration q* the overshoot is measured against, and where it comes from.
+
+    In this order: ``q_goal`` when given (the demo's ``demo.json``: the configuration the goal was
+    taught at); else the joint reading received last before the servo's last "goal captured" status
+    before the servo phase (teaching by showing: the arm stood at the goal); else the final joint
+    reading of the phase (then the overshoot is measured against where the arm ended).
+    """
+    if q_goal is not None:
+        return np.asarray(q_goal, float), 'given (demo.json q_goal)'
+    if phase.joints is None or len(phase.joints) == 0:
+        return None, 'unknown: no joint states in the servo phase'
+    captured = [t for t, _lvl, msg, _v in run.status.get(TOPICS['servo_status'], [])
+                if msg.startswith(GOAL_CAPTURED) and t < phase.start_ns]
+    if captured and run.joints is not None:
+        before = np.flatnonzero(run.joints.log_times <= captured[-1])
+        if len(before):
+            return run.joints.position[before[-1]].copy(), 'the joint reading when the goal was captured'
+    return phase.joints.position[-1].copy(), 'the final joint reading (the bag does not show the goal configuration)'
+
+
+def phase_errors(phase: ServoPhase) -> tuple[np.ndarray, np.ndarray]:
+    """(times s, stacks (E, 4N)) of the phase's error stacks of its most frequent marker set, finite ones.
+
+    The receive times (log time) are used: they are on one clock with each other whatever the stamps are.
+    """
+    lengths = [len(e) for e in phase.errors.values if len(e)]
+    if not lengths:
+        return np.zeros(0), np.zeros((0, 0))
+    common = max(set(lengths), key=lengths.count)
+    keep = [k for k, e in enumerate(phase.errors.values) if len(e) == common and np.isfinite(e).all()]
+    return (phase.errors.log_times[keep] * 1e-9, np.array([phase.errors.values[k] for k in keep]).reshape(-1, common))
+
+
+def phase_quality(run: RunData, phase: ServoPhase, tolerance_px: float, q_goal=None):
+    """(:class:`projective_servo.loop_quality.LoopQuality` or None, goal configuration source).
+
+    None when the phase has no joint states or no error stacks to measure.
+    """
+    from ..loop_quality import loop_quality
+    q_star, source = goal_configuration(run, phase, q_goal)
+    times, errors = phase_errors(phase)
+    if q_star is None or len(errors) == 0:
+        return None, source
+    if len(q_star) != phase.joints.position.shape[1]:
+        raise BagError(f'the goal configuration has {len(q_star)} joints, the joint states '
+                       f'{phase.joints.position.shape[1]} ({", ".join(phase.joints.names)})')
+    return loop_quality(phase.joints.position, q_star, times, errors, tolerance_px), source
+
+
+#: the latency stages, in the order of the pipeline: (key, label)
+STAGES = (('image_left', 'image stamp -> left image received'),
+          ('image_right', 'image stamp -> right image received'),
+          ('features', 'image stamp -> features received'),
+          ('command', 'image stamp -> command received'))
+
+
+def stage_latencies(run: RunData, phase: ServoPhase) -> dict:
+    """Latency (ms) of each stage of :data:`STAGES` over the servo phase, from the header stamps.
+
+    Every stage starts at the instant the image's stamp names (placed on the recorder's clock by
+    :func:`capture_log_times`) and ends when the recorder received the message of that stage: the
+    images (their stamps and receive times, :attr:`RunData.image_stamps`; absent with ideal
+    features), the feature frames, the velocity commands (:attr:`ServoPhase.stamp_latencies_ms`).
+    The recorder's receipt stands for publication: each figure includes one transport.
+    """
+    ref = phase.start_ns
+    out = {}
+    for key, topic in (('image_left', TOPICS_IMAGES[0]), ('image_right', TOPICS_IMAGES[1])):
+        if topic not in run.image_stamps:
+            continue
+        stamps, logs = run.image_stamps[topic]
+        m = (logs >= phase.start_ns) & (logs <= phase.end_ns)
+        if m.any():
+            captured, _clock = capture_log_times(run, stamps[m], ref)
+            out[key] = ((logs[m] - ref).astype(float) - captured) * 1e-6
+    captured, _clock = capture_log_times(run, phase.features.stamps, ref)
+    out['features'] = ((phase.features.log_times - ref).astype(float) - captured) * 1e-6
+    out['command'] = np.asarray(phase.stamp_latencies_ms, float)
+    return out

@@ -39,12 +39,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BagError, ProjectiveServoError
-from .checks import nonnegative_int, output_folder
+from ..errors import BagError, InputError, ProjectiveServoError
+from .checks import nonnegative_int, output_folder, positive_float
 
 HELP = 'analyse a recorded run (bag) offline: calibration check and servo figures'
 
-__all__ = ['HELP', 'add_arguments', 'analyze', 'build_args', 'resolve_run', 'run']
+__all__ = ['HELP', 'add_arguments', 'analyze', 'build_args', 'joint_values', 'loop_figures', 'resolve_run', 'run']
 
 
 def add_arguments(parser) -> None:
@@ -55,15 +55,35 @@ def add_arguments(parser) -> None:
                              'model published in the bag)')
     parser.add_argument('--no-calibrate', action='store_true', help='skip re-running the calibration')
     parser.add_argument('--seed', type=nonnegative_int, default=0, help='seed of the calibration\'s random generator')
+    parser.add_argument('--q-goal', type=joint_values, default=None, metavar='Q1,Q2,...',
+                        help='the goal configuration (rad or m, in the joint states\' order) the overshoot is '
+                             'measured against (default: the joint reading when the goal was captured, else the '
+                             'final one; the demo passes demo.json\'s q_goal)')
+    parser.add_argument('--tolerance-px', type=positive_float, default=None,
+                        help="the servo's tolerance_px for the settling time (default: the servo's default)")
+    parser.add_argument('--reference', type=Path, default=None,
+                        help='JSON of the synchronous study on the same task (the demo writes synchronous.json): '
+                             'its error-norm decay is plotted beside the run\'s')
 
 
 def build_args(path, out, **kw) -> argparse.Namespace:
     """The arguments ``run`` takes, for callers that analyse programmatically (e.g. the demo)."""
     ns = argparse.Namespace(path=Path(path), out=Path(out) if out else None, model=None,
-                            no_calibrate=False, seed=0)
+                            no_calibrate=False, seed=0, q_goal=None, tolerance_px=None, reference=None)
     for k, v in kw.items():
         setattr(ns, k, v)
     return ns
+
+
+def joint_values(text: str) -> list:
+    """``--q-goal``: comma-separated finite numbers."""
+    try:
+        values = [float(x) for x in str(text).replace(' ', '').split(',') if x]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r}: expected comma-separated joint values, e.g. 0.1,-0.2') from None
+    if not values or not np.isfinite(values).all():
+        raise argparse.ArgumentTypeError(f'{text!r}: expected finite comma-separated joint values')
+    return values
 
 
 def resolve_run(path: Path) -> tuple[Path, Path | None]:
@@ -205,6 +225,83 @@ def _fig_latency(phase, out: Path) -> str | None:
     return 'latency.png'
 
 
+def _default_tolerance_px() -> float:
+    import dataclasses
+
+    from ..servo_config import ServoConfig
+    return float(next(f.default for f in dataclasses.fields(ServoConfig) if f.name == 'tolerance_px'))
+
+
+def loop_figures(run, phase, q_goal=None, tolerance_px=None) -> dict:
+    """How the servo moved (doc/live_loop.md) and its latency by stage, as ``summary.json`` holds them.
+
+    ``loop``: :class:`projective_servo.loop_quality.LoopQuality` as a dict plus ``goal_configuration``
+    (where q* came from) and ``tolerance_px``, or None when the phase has no joint states or error
+    stacks; ``latency_by_stage_ms``: per stage of :data:`projective_servo.bag.servoing.STAGES`
+    present in the bag, its median, p99, min, max and count.
+    """
+    from ..bag.servoing import STAGES, phase_quality, stage_latencies
+    tol = float(tolerance_px) if tolerance_px is not None else _default_tolerance_px()
+    quality, source = phase_quality(run, phase, tol, q_goal)
+    loop = None if quality is None else {**quality.as_dict(), 'goal_configuration': source, 'tolerance_px': tol}
+    loop_note = '' if loop is not None else \
+        f'not measurable (goal configuration: {source}; {len(phase.errors)} error stacks)'
+    labels = dict(STAGES)
+    stages = {}
+    for key, lat in stage_latencies(run, phase).items():
+        stats = _latency_stats(lat)
+        if stats is not None:
+            stages[key] = {**stats, 'definition': labels[key]}
+    return {'loop': loop, 'loop_note': loop_note, 'latency_by_stage_ms': stages, 'stamp_clock': phase.stamp_clock}
+
+
+def _loop_lines(fig: dict) -> list:
+    loop = fig['loop']
+    if loop is None:
+        return [f'\nLoop quality: {fig["loop_note"]}.']
+    over = ', '.join(f'joint {k + 1}: {100 * x:.1f} %' for k, x in enumerate(loop['overshoot']) if x is not None)
+    settle = 'never' if loop['settling_s'] is None else f'{loop["settling_s"]:.2f} s'
+    out = ['\n### How the servo moved (definitions: doc/live_loop.md)\n',
+           f'- largest overshoot per joint (fraction of its travel, joints moving more than 2 deg): '
+           f'{over or "no joint moved more than 2 deg"}; goal configuration: {loop["goal_configuration"]}',
+           f'- error stack: up to **{loop["deviation_px"]:.1f} px** from the straight line to the goal, '
+           f'**{loop["past_zero_px"]:.1f} px** past zero',
+           f'- |e| grew by more than 5 % (+0.5 px) between frames **{loop["growths"]}** times after the first 5 frames',
+           f'- settling time (max |s - s*| stays below {loop["tolerance_px"]:g} px): {settle}; '
+           f'joint path {loop["joint_path_ratio"]:.2f} x the straight one']
+    if fig['latency_by_stage_ms']:
+        out.append(f'\nLatency by stage (ms; stamps placed by {fig["stamp_clock"]}; each ends at the recorder\'s '
+                   'receipt):\n\n| stage | median | p99 | count |\n|---|---|---|---|')
+        out.extend(f'| {v["definition"]} | {v["median"]:.1f} | {v["p99"]:.1f} | {v["count"]} |'
+                   for v in fig['latency_by_stage_ms'].values())
+    return out
+
+
+def _fig_decay(phase, reference, out: Path) -> str | None:
+    """|e| per frame of the run beside the synchronous study's (``reference``) on the same task."""
+    from ..bag.servoing import phase_errors
+    _times, errors = phase_errors(phase)
+    if not len(errors):
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    norm = np.linalg.norm(errors, axis=1)
+    ax.semilogy(np.arange(len(norm)), np.where(norm > 0, norm, np.nan), 'k', label='this run (live graph)')
+    if reference and reference.get('error_norm_px'):
+        ref = np.asarray(reference['error_norm_px'], float)
+        ax.semilogy(np.arange(len(ref)), np.where(ref > 0, ref, np.nan), 'tab:orange', ls='--',
+                    label=f'synchronous study ({reference.get("method", "")}, one process, no latency)')
+    ax.set_xlabel('frame (control update) since servo start')
+    ax.set_ylabel('|s - s*| (px)')
+    ax.set_title('Error-norm decay: the live loop beside the synchronous one')
+    ax.grid(alpha=0.3, which='both')
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / 'decay.png', dpi=110)
+    plt.close(fig)
+    return 'decay.png'
+
+
 def _prediction_gap(model_a, model_b, obs) -> float:
     """RMS pixel difference of two models' predictions at the observed configurations."""
     diffs = []
@@ -307,7 +404,7 @@ def _calibration_section(obs, recorded, seed, out, summary, lines, log, caveat):
         lines.append(f'\n![calibration residuals]({fig})')
 
 
-def _servo_section(run, out, summary, lines, log, caveat):
+def _servo_section(run, out, summary, lines, log, caveat, q_goal=None, tolerance_px=None, reference=None):
     from ..bag.servoing import servo_phase
     lines.append('\n## Servoing\n')
     try:
@@ -333,9 +430,17 @@ def _servo_section(run, out, summary, lines, log, caveat):
     if phase.joints is not None and len(phase.joints):
         servo['q_initial'] = phase.joints.position[0].tolist()
         servo['q_final'] = phase.joints.position[-1].tolist()
+    try:
+        figures = loop_figures(run, phase, q_goal, tolerance_px)
+    except BagError as exc:     # e.g. a --q-goal of the wrong length
+        figures = {'loop': None, 'loop_note': str(exc), 'latency_by_stage_ms': {}, 'stamp_clock': phase.stamp_clock}
+        log(f'analyze: loop quality: {exc}')
+    servo['loop'], servo['latency_by_stage_ms'] = figures['loop'], figures['latency_by_stage_ms']
+    if reference:
+        servo['synchronous'] = {k: v for k, v in reference.items() if k != 'error_norm_px'}
     summary['servo'] = servo
     figs = [_fig_features(phase, out), _fig_joints(phase, out), _fig_error(phase, out),
-            _fig_latency(phase, out)]
+            _fig_latency(phase, out), _fig_decay(phase, reference, out)]
     lines.append(f'{servo["commands"]} velocity commands over {duration:.2f} s, {servo["frames"]} feature '
                  f'frames; final state: {phase.final_state or "not recorded"}.')
     if servo['error_initial_px'] is not None:
@@ -347,8 +452,14 @@ def _servo_section(run, out, summary, lines, log, caveat):
         lines.append(f'Command latency, {FRAME_LATENCY_LABEL}: median {frame_lat["median"]:.1f} ms, '
                      f'p99 {frame_lat["p99"]:.1f} ms.')
     lines.append(f'Goal positions: {phase.goal_source}.')
+    lines.extend(_loop_lines(figures))
+    if reference:
+        lines.append(f'\nSynchronous study on task `{reference.get("task")}` ({reference.get("method")}, one process, '
+                     f'no latency, noise-free): {reference.get("iterations")} frames, error stack up to '
+                     f'{reference.get("deviation_px", float("nan")):.1f} px from the straight line.')
     titles = {'fig2_features.png': 'Fig. 2: feature trajectories', 'fig4_joints.png': 'Fig. 4: joints',
-              'fig5_error.png': 'Fig. 5: image error', 'latency.png': 'command latency histograms'}
+              'fig5_error.png': 'Fig. 5: image error', 'latency.png': 'command latency histograms',
+              'decay.png': 'error-norm decay beside the synchronous study'}
     lines.extend(f'\n![{titles[f]}]({f})' for f in figs if f)
 
 
@@ -361,8 +472,14 @@ def _coverage(summary, calibrate: bool) -> dict:
             'servo': summary.get('servo_error') or 'done'}
 
 
-def analyze(path, out=None, model_path=None, calibrate=True, seed=0, log=print) -> dict:
+def analyze(path, out=None, model_path=None, calibrate=True, seed=0, log=print, q_goal=None, tolerance_px=None,
+            reference=None) -> dict:
     """Do the analysis; returns the summary (also written to ``out/summary.json``).
+
+    ``q_goal``: the goal configuration for the overshoot (see
+    :func:`projective_servo.bag.servoing.goal_configuration`); ``tolerance_px``: the servo's, for the
+    settling time; ``reference``: the synchronous study's run on the same task (a dict as
+    ``sim_bridge.study.synchronous_reference`` returns, or the path of its JSON), plotted beside the run.
 
     A damaged or partial bag is analysed as far as it is readable: the report and ``summary.json``
     (``bag_state``, ``coverage``) say what is missing and what could and could not be done.
@@ -390,7 +507,9 @@ def analyze(path, out=None, model_path=None, calibrate=True, seed=0, log=print) 
     obs = _acquisition_section(run, recorded, out, summary, lines, log, caveat)
     if calibrate and obs is not None:
         _calibration_section(obs, recorded, seed, out, summary, lines, log, caveat)
-    _servo_section(run, out, summary, lines, log, caveat)
+    if reference is not None and not isinstance(reference, dict):
+        reference = _read_reference(Path(reference))
+    _servo_section(run, out, summary, lines, log, caveat, q_goal, tolerance_px, reference)
     if obs is None and summary['servo'] is None:
         raise BagError(f'{run.path}: nothing to analyse: acquisition: {summary["acquisition"]["error"]}; '
                        f'servoing: {summary["servo_error"]}')
@@ -406,10 +525,23 @@ def analyze(path, out=None, model_path=None, calibrate=True, seed=0, log=print) 
     return summary
 
 
+def _read_reference(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f'--reference {path}: cannot read it as JSON: {exc}') from None
+    if not isinstance(data, dict) or not isinstance(data.get('error_norm_px'), list):
+        raise InputError(f'--reference {path}: expected an object with error_norm_px (a list of |e| per frame)')
+    return data
+
+
 def run(args) -> int:
     if args.out is not None:
         output_folder(args.out, '--out')  # before reading the bag
-    summary = analyze(args.path, args.out, args.model, calibrate=not args.no_calibrate, seed=args.seed)
+    reference = _read_reference(args.reference) if getattr(args, 'reference', None) else None
+    summary = analyze(args.path, args.out, args.model, calibrate=not args.no_calibrate, seed=args.seed,
+                      q_goal=getattr(args, 'q_goal', None), tolerance_px=getattr(args, 'tolerance_px', None),
+                      reference=reference)
     print(f'analyze: {summary["report"]} ({summary["analysis_seconds"]:.1f} s)')
     partial = summary['bag_state']['state'] != 'finished'
     return 1 if partial or 'error' in (summary.get('calibration') or {}) else 0

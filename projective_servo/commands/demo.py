@@ -202,6 +202,37 @@ def joint_drift(model_path: Path, profile: Path, q_start, q_goal, q_final) -> di
             'null_space_motion': float(np.linalg.norm(null.T @ moved))}
 
 
+def _loop_report(args, out: Path, task: str, outcome) -> dict:
+    """How the servo moved and its latency by stage (doc/live_loop.md), for demo.json, from the bag.
+
+    With the analysis, the synchronous study on the same task is run first (``synchronous.json``) and
+    handed to ``analyze`` with the taught goal configuration; without it, only the figures.
+    """
+    from . import analyze
+    q_goal = list(outcome.q_goal) or None
+    tolerance = _servo_params(args.servo_param).get('tolerance_px')
+    try:
+        if args.no_analyze:
+            from ..bag.extract import load_run
+            from ..bag.servoing import servo_phase
+            run = load_run(out / 'bag')
+            figures = analyze.loop_figures(run, servo_phase(run), q_goal, tolerance)
+            return {'loop': figures['loop'], 'latency_by_stage_ms': figures['latency_by_stage_ms']}
+        from sim_bridge.study.synchronous import synchronous_reference
+        print(f'demo: the synchronous study on task {task!r} (one process, no latency) ...')
+        reference = synchronous_reference(args.scene, task)
+        (out / 'synchronous.json').write_text(json.dumps(reference, indent=2, default=float))
+        print(f'demo: analysing {out / "bag"} ...')
+        analyze.run(analyze.build_args(out / 'bag', out / 'report', q_goal=q_goal, tolerance_px=tolerance,
+                                       reference=out / 'synchronous.json'))
+        servo = json.loads((out / 'report' / 'summary.json').read_text()).get('servo') or {}
+    except ProjectiveServoError as exc:       # the run's results stay; say why the figures are missing
+        print(f'demo: no loop figures: {exc}')
+        return {'loop': None, 'loop_error': str(exc)}
+    return {'loop': servo.get('loop'), 'latency_by_stage_ms': servo.get('latency_by_stage_ms'),
+            'synchronous': servo.get('synchronous')}
+
+
 def run(args) -> int:
     from ..launching import Launcher
     from ..resources import config_file
@@ -230,13 +261,8 @@ def run(args) -> int:
         except ProjectiveServoError as exc:
             print(f'demo: joint drift not computed: {exc}')
     (out / 'demo.json').write_text(json.dumps(summary, indent=2))
-    if not args.no_record and not args.no_analyze:
-        try:
-            from . import analyze
-        except ImportError:
-            analyze = None
-        if analyze is not None:
-            print(f'demo: analysing {out / "bag"} ...')
-            analyze.run(analyze.build_args(out / 'bag', out / 'report'))
+    if not args.no_record:
+        summary.update(_loop_report(args, out, task, outcome))
+        (out / 'demo.json').write_text(json.dumps(summary, indent=2, default=float))
     print(f'demo: {outcome.servo_state or "not servoed"}; results in {out}')
     return 0 if outcome.servo_state.lower() == 'converged' else 1

@@ -14,6 +14,7 @@ import numpy as np
 
 from projective_servo.calibration import calibrate
 from projective_servo.errors import ProjectiveServoError
+from projective_servo.loop_quality import path_deviation
 from projective_servo.servo import (
     ServoConfig,
     ServoController,
@@ -270,25 +271,21 @@ def image_path_deviation(errors) -> float:
     Parameters
     ----------
     errors : ndarray, shape (K, 4k)
-        Noise-free error stacks ``s(q_i) - s(q_goal)`` per update (NaN = marker out of view).
+        Noise-free error stacks ``s(q_i) - s(q_goal)`` per update (NaN = marker out of view: the
+        coordinates that are NaN in any update are left out).
 
-    The paper's Fig. 2 calls its feature trajectories "approximately linear". Even the exact image
-    Jacobian cannot keep the whole stack on the straight line: the reachable images form a curved
-    n-dimensional manifold in the 4k-dimensional stack space, and the steps are finite. So the
-    ``calibrated`` method's figure is the reference, and a model error shows as an excess over it.
-    Euclidean norm over the whole stack (of ~700 px initial length for bent_paper with 3 markers).
+    :func:`projective_servo.loop_quality.path_deviation` on those stacks, the figure the live loop is
+    measured by too (doc/live_loop.md). The paper's Fig. 2 calls its feature trajectories
+    "approximately linear". Even the exact image Jacobian cannot keep the whole stack on the
+    straight line: the reachable images form a curved n-dimensional manifold in the 4k-dimensional
+    stack space, and the steps are finite. So the ``calibrated`` method's figure is the reference,
+    and a model error shows as an excess over it. Euclidean norm over the whole stack (of ~700 px
+    initial length for bent_paper with 3 markers).
     """
     E = np.asarray(errors, dtype=float)
     if E.ndim != 2 or len(E) == 0:
         return float('nan')
-    ok = np.isfinite(E).all(axis=0)
-    E = E[:, ok]
-    norm0 = np.linalg.norm(E[0])
-    if norm0 == 0:
-        return 0.0
-    u = E[0] / norm0
-    perp = E - np.outer(E @ u, u)
-    return float(np.linalg.norm(perp, axis=1).max())
+    return path_deviation(E[:, np.isfinite(E).all(axis=0)])[0]
 
 
 def servo_config(world: StereoArmWorld, markers, sigma: float, settings: StudySettings) -> ServoConfig:

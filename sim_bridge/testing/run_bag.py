@@ -96,6 +96,7 @@ class RecordedRun:
     servo_states: list
     commands: int
     hold_frames: int
+    q_goal: object = None          # the configuration the goal was taught at
 
 
 def _image_cdr(data: bytes, t: float, frame: str, width: int, height: int, offset_ns=0):
@@ -205,6 +206,8 @@ def write_run_bag(path, rng, sigma=0.3, hold_frames=12, move_frames=15, servo_fr
     q_start, q_goal = world.task(servo_task)
     q = move_to(q, q_goal, move_frames)
     goal = average_frames([frame(q, np.zeros(len(q))) for _ in range(10)])
+    w.write('/servo/status', _status_cdr(0, 'goal captured from 10 frames: markers all', {'state': 'idle'}),
+            log_ns(clock['t'] - dt, FEATURE_DELAY_NS + 500_000))      # just after the last frame's features
     q = move_to(q, q_start, 2 * move_frames)
     cfg = ServoConfig(joints=tuple(names), velocity_limits=world.velocity_limits, position_lower=world.lower_limits,
                       position_upper=world.upper_limits)
@@ -213,6 +216,8 @@ def write_run_bag(path, rng, sigma=0.3, hold_frames=12, move_frames=15, servo_fr
     assert ctl.start(world.joint_positions())[0]
     states, commands = [], 0
     v = np.zeros(len(q))
+    # the node's status when ~/start answered (idle statuses come with every frame before it)
+    w.write('/servo/status', _status_cdr(0, 'started', {'state': 'idle'}), log_ns(clock['t']))
     for _ in range(servo_frames):
         t = clock['t']
         f = frame(world.joint_positions(), v)
@@ -232,4 +237,4 @@ def write_run_bag(path, rng, sigma=0.3, hold_frames=12, move_frames=15, servo_fr
         world.step()
     w.close()
     world.close()
-    return RecordedRun(path, obs, model, states, commands, hold_frames)
+    return RecordedRun(path, obs, model, states, commands, hold_frames, q_goal)

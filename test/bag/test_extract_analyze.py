@@ -191,3 +191,78 @@ def test_frames_per_pose_must_be_a_whole_number_of_frames(recorded, frames):
     from projective_servo.errors import InputError
     with pytest.raises(InputError, match='frames_per_pose must be a whole number >= 1'):
         acquisition_observations(load_run(recorded.path), frames_per_pose=frames)
+
+
+def test_loop_figures_of_the_servo_phase(recorded, tmp_path):
+    """Overshoot against the taught configuration, deviation and growths as loop_quality computes them."""
+    from projective_servo.bag.servoing import goal_configuration, phase_errors, phase_quality, stage_latencies
+    from projective_servo.loop_quality import error_growths, joint_overshoot, path_deviation
+    run = load_run(recorded.path)
+    phase = servo_phase(run)
+    q_star, source = goal_configuration(run, phase)
+    assert source == 'the joint reading when the goal was captured'
+    np.testing.assert_allclose(q_star, recorded.q_goal, atol=1e-12)   # the arm stood at the goal then
+    quality, _ = phase_quality(run, phase, 2.0)
+    expected = joint_overshoot(phase.joints.position, recorded.q_goal)
+    np.testing.assert_allclose([np.nan if x is None else x for x in quality.overshoot], expected, equal_nan=True)
+    _times, errors = phase_errors(phase)
+    assert len(errors) == recorded.commands
+    assert (quality.deviation_px, quality.past_zero_px) == path_deviation(errors)
+    assert quality.growths == error_growths(np.linalg.norm(errors, axis=1))
+    assert quality.settling_s > 0
+    # the given q_goal wins, the final reading is the last resort
+    assert goal_configuration(run, phase, q_goal=[0.0] * 6)[1].startswith('given')
+    stages = stage_latencies(run, phase)
+    assert 'image_left' not in stages     # no images in this bag
+    np.testing.assert_allclose(stages['features'], FEATURE_DELAY_NS * 1e-6, atol=1e-6)
+    np.testing.assert_allclose(stages['command'], (FEATURE_DELAY_NS + COMMAND_DELAY_NS) * 1e-6, atol=1e-6)
+
+
+def test_analyze_reports_the_loop_and_the_synchronous_decay(recorded, tmp_path):
+    out = tmp_path / 'report'
+    reference = {'method': 'projective-paper', 'task': 'translate', 'iterations': 3,
+                 'error_norm_px': [100.0, 80.0, 64.0], 'deviation_px': 1.0}
+    (tmp_path / 'sync.json').write_text(json.dumps(reference))
+    q_goal = ','.join(map(str, recorded.q_goal))
+    assert cli(['analyze', str(recorded.path), '--out', str(out), '--no-calibrate', '--q-goal', q_goal,
+                '--reference', str(tmp_path / 'sync.json')]) == 0
+    summary = json.loads((out / 'summary.json').read_text())
+    loop = summary['servo']['loop']
+    assert loop['goal_configuration'].startswith('given') and loop['tolerance_px'] == 2.0
+    assert loop['growths'] >= 0 and loop['deviation_px'] >= 0 and len(loop['overshoot']) == 6
+    stages = summary['servo']['latency_by_stage_ms']
+    assert stages['features']['median'] == pytest.approx(FEATURE_DELAY_NS * 1e-6, abs=1e-6)
+    assert summary['servo']['synchronous']['task'] == 'translate'
+    assert 'decay.png' in summary['figures'] and (out / 'decay.png').stat().st_size > 5000
+    report = (out / 'report.md').read_text()
+    assert 'from the straight line to the goal' in report and 'image stamp -> features received' in report
+    # a wrong-length goal configuration is said, the rest analysed
+    out2 = tmp_path / 'report2'
+    assert cli(['analyze', str(recorded.path), '--out', str(out2), '--no-calibrate', '--q-goal', '0.1,0.2']) == 0
+    summary = json.loads((out2 / 'summary.json').read_text())
+    assert summary['servo']['loop'] is None and 'decay.png' in summary['figures']
+    assert 'goal configuration has 2 joints' in (out2 / 'report.md').read_text()
+
+
+def test_analyze_refuses_a_bad_reference_or_goal(recorded, tmp_path, capsys):
+    (tmp_path / 'bad.json').write_text('{"no": 1}')
+    with pytest.raises(SystemExit) as exc:
+        cli(['analyze', str(recorded.path), '--out', str(tmp_path / 'r'), '--q-goal', 'a,b'])
+    assert exc.value.code == 2 and 'comma-separated joint values' in capsys.readouterr().err
+    assert cli(['analyze', str(recorded.path), '--out', str(tmp_path / 'r'), '--reference',
+                str(tmp_path / 'bad.json')]) != 0
+    assert 'error_norm_px' in capsys.readouterr().err
+
+
+def test_image_stamps_are_read_from_the_serialized_header(tmp_path):
+    from projective_servo.bag.extract import IMAGE_TOPICS
+    from projective_servo.bag.servoing import stage_latencies
+    frame = bytes(4 * 4 * 3)
+    rec = write_run_bag(tmp_path / 'bag', np.random.default_rng(3), hold_frames=3, move_frames=3, servo_frames=10,
+                        images=([frame], [frame]), image_size=(4, 4))
+    run = load_run(rec.path)
+    stamps, logs = run.image_stamps[IMAGE_TOPICS[0]]
+    np.testing.assert_allclose(stamps, run.joints.stamps, atol=1e-9)   # one image per frame, stamped as it
+    stages = stage_latencies(run, servo_phase(run))
+    np.testing.assert_allclose(stages['image_left'], 2.0, atol=1e-6)   # the fixture's image delay, 2 ms
+    np.testing.assert_allclose(stages['image_right'], 2.0, atol=1e-6)
