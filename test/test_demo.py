@@ -72,3 +72,21 @@ def test_demo_calibrates_teaches_and_converges(ros_domain, tmp_path, mode, sigma
     assert 0 <= frame_latency['median'] <= stamp_latency['median']
     assert {'fig2_features.png', 'fig4_joints.png', 'fig5_error.png', 'calibration_residuals.png',
             'latency.png'} <= set(analysis['figures'])
+
+
+def test_shipped_params_give_the_nodes_only_what_the_readme_gives_them(tmp_path):
+    import argparse
+
+    from projective_servo.commands import demo
+    parser = argparse.ArgumentParser()
+    demo.add_arguments(parser)
+    args = parser.parse_args(['--shipped-params', '--servo-param', 'latency_compensation=false'])
+    specs = {s.executable: s for s in demo.node_specs(args, tmp_path, ['joint1'], 'bent_paper')}
+    assert specs['sim_node'].parameters == {'start_task': 'bent_paper'}
+    assert specs['tracker_node'].parameters == {'use_sim_time': True}
+    assert specs['calibrator_node'].parameters == {'model_path': str(tmp_path / 'MODEL.yaml'), 'use_sim_time': True}
+    # the servo: the shipped input_timeout, not the demo's; the user's --servo-param still applies
+    assert specs['servo_node'].parameters == {'use_sim_time': True, 'latency_compensation': False}
+    for name in ('calibrator_node', 'servo_node'):
+        assert [p.name for p in specs[name].extra_params_files] == ['puma560.yaml'], name
+    assert 'input_timeout' in demo.node_specs(parser.parse_args([]), tmp_path, ['joint1'], 'x')[-1].parameters

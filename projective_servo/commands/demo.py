@@ -42,6 +42,10 @@ def add_arguments(parser):
                         help='a servo parameter for this run (repeatable), e.g. latency_compensation=false')
     parser.add_argument('--input-timeout', type=positive_float, default=0.5,
                         help="the servo's staleness timeout on features and joint states (s, > 0)")
+    parser.add_argument('--shipped-params', action='store_true',
+                        help="the nodes get only what the README's real-ROS commands give them: the shipped "
+                             'config/<node>.yaml, the robot profile, start_task, model_path, use_sim_time '
+                             '(and --servo-param); no demo overrides (--input-timeout, image size, simulator options)')
 
 
 def _task(scene_path, task_name):
@@ -146,9 +150,26 @@ def _servo_params(items) -> dict:
     return out
 
 
+def _shipped_specs(args, out: Path, task: str) -> list:
+    """The nodes as the README's real-ROS section starts them (``--shipped-params``)."""
+    from ..launching import NodeSpec
+    sim_time = {'use_sim_time': True}
+    sim_params = {'start_task': task, **({'scene': str(Path(args.scene).resolve())} if args.scene else {})}
+    profile = (_robot_profile(args.scene, out),)
+    specs = [] if args.no_record else [NodeSpec('recorder_node', {'output': str(out / 'bag')})]
+    specs += [NodeSpec('sim_node', sim_params),
+              NodeSpec('tracker_node', {**_tracker_detector(args.scene), **sim_time}),
+              NodeSpec('calibrator_node', {'model_path': str(out / 'MODEL.yaml'), **sim_time},
+                       extra_params_files=profile),
+              NodeSpec('servo_node', {**sim_time, **_servo_params(args.servo_param)}, extra_params_files=profile)]
+    return specs
+
+
 def node_specs(args, out: Path, joints, task: str) -> list:
     """The nodes the demo starts, in order (the recorder first, when recording), with their parameters."""
     from ..launching import NodeSpec
+    if getattr(args, 'shipped_params', False):
+        return _shipped_specs(args, out, task)
     sim_params = {'mode': 'ideal_features' if args.ideal_features else 'images',
                   'pixel_noise_sigma': float(args.noise) if args.ideal_features else 0.0,
                   'start_task': task, 'image_latency': float(args.image_latency),
