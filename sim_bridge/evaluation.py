@@ -19,7 +19,8 @@ from projective_servo.features import StereoFeatures
 
 from .world import StereoArmWorld
 
-__all__ = ['RANK_TOLERANCE', 'feature_errors', 'joint_error_bound', 'tool_pose_error', 'true_image_jacobian']
+__all__ = ['RANK_TOLERANCE', 'feature_errors', 'goal_manifold_error', 'joint_error_bound', 'tool_pose_error',
+           'true_image_jacobian']
 
 #: Singular values of a true image Jacobian below this fraction of the largest are zero (central
 #: differences leave ~1e-10 where the true value is 0).
@@ -67,6 +68,28 @@ def joint_error_bound(world: StereoArmWorld, q, sigma: float, markers=None, fram
     else:      # (J^T J)^+ = V S^-2 V^T over the directions the images see
         variance = ((Vt[keep] / s[keep, None]) ** 2).sum(axis=0)
     return sigma / np.sqrt(frames) * np.sqrt(variance)
+
+
+def goal_manifold_error(world: StereoArmWorld, q, q_goal, iterations: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """(seen error (n,), q_star (n,)): a redundant arm's joint error split along its self-motion.
+
+    ``q_star`` is the configuration nearest ``q`` (Gauss-Newton with the pseudo-inverse from ``q``) whose
+    exact marker images are those of ``q_goal``: the goal reached up to a self-motion the images cannot
+    see. ``q - q_star`` is the error the images see, the one :func:`joint_error_bound` at ``q_star``
+    bounds; ``q_star - q_goal`` is the null-space drift. For an arm whose J has full column rank,
+    ``q_star`` is ``q_goal`` (for q near it) and the seen error is ``q - q_goal``.
+    """
+    q = np.asarray(q, dtype=float).reshape(-1)
+    markers = np.arange(world.n_markers)
+    target = _stack(world, np.asarray(q_goal, dtype=float).reshape(-1), markers)
+    q_star = q.copy()
+    for _ in range(iterations):
+        step = np.linalg.pinv(true_image_jacobian(world, q_star), rcond=1e3 * RANK_TOLERANCE) @ (
+            _stack(world, q_star, markers) - target)
+        q_star = q_star - step
+        if np.abs(step).max() < 1e-12:
+            break
+    return q - q_star, q_star
 
 
 def tool_pose_error(world: StereoArmWorld, q, q_ref) -> tuple[float, float]:

@@ -5,6 +5,7 @@ import pytest
 from projective_servo.features import StereoFeatures
 from sim_bridge.evaluation import (
     feature_errors,
+    goal_manifold_error,
     joint_error_bound,
     tool_pose_error,
     true_image_jacobian,
@@ -60,3 +61,26 @@ def test_feature_errors(world):
     assert (e > 0).all() and e.mean() < 4
     partial = StereoFeatures(0.0, truth.ids[:3], truth.left[:3], truth.right[:3])
     assert np.isnan(feature_errors(partial, truth)[3:]).all()
+
+
+def test_goal_manifold_error_splits_a_redundant_arms_error():
+    """KUKA iiwa (7 joints, 6 tool motions): a self-motion from the goal is no seen error; a small
+    seen error on top of it is found again; for the 6-joint PUMA q_star is the goal."""
+    from sim_bridge.world import StereoArmWorld
+    with StereoArmWorld('config/scene_kuka.yaml', render=False) as kuka:
+        q_goal = kuka.task('sweep')[1]
+        _, _, Vt = np.linalg.svd(true_image_jacobian(kuka, q_goal))
+        q_self = q_goal + 0.05 * Vt[6]          # along the null direction: the images change to 2nd order
+        seen, q_star = goal_manifold_error(kuka, q_self, q_goal)
+        assert np.abs(seen).max() < 1e-2 * 0.05 and np.linalg.norm(q_star - q_goal) > 0.04
+        nudge = 1e-3 * Vt[0]                    # the direction the images see best
+        seen_nudged, _ = goal_manifold_error(kuka, q_self + nudge, q_goal)
+        np.testing.assert_allclose(seen_nudged - seen, nudge, atol=2e-5)
+
+
+def test_goal_manifold_error_of_a_full_rank_arm_is_the_joint_error(world):
+    q_goal = world.task('paper')[1]
+    dq = np.radians([0.1, -0.05, 0.02, 0.1, -0.1, 0.05])
+    seen, q_star = goal_manifold_error(world, q_goal + dq, q_goal)
+    np.testing.assert_allclose(q_star, q_goal, atol=1e-8)
+    np.testing.assert_allclose(seen, dq, atol=1e-8)
