@@ -38,10 +38,7 @@ METHODS_NOTE = (
     'trust region on the joint step (Jagersand et al. 1997); `projective-paper` / `projective-multi` = the '
     'projective servo with the model learned from the paper\'s 7 views / the 25 multi-angle views. Success = '
     'converged with every joint within 5 per-frame Cramer-Rao bounds of the goal (for a 7-joint arm: the part of '
-    'the joint error the images see). On the 7-joint scenes (KUKA iiwa; the prismatic arm, whose images see '
-    '5 directions) `ServoController` halts with `halted_singularity` within its first frames even with the exact '
-    'Jacobian: it takes cond(J) over all n singular values, infinite for an arm with more joints than the images '
-    'constrain (the servo core, issue 13); the Broyden estimates are full rank through their noise, so they run.')
+    'the joint error the images see).')
 
 
 def _same(a, b) -> bool:
