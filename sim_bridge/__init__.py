@@ -18,6 +18,7 @@ Modules
 ``sensors``     when encoders and cameras publish: joint-state rate, image latency, right-camera
                 exposure offset and jitter, frame drops (seeded); no ROS.
 ``rendering``   the stereo pair by TinyRenderer, segmentation masks, the helper for the right camera.
+``profiles``    the robot profile (``config/robots/*.yaml``) of a simulated scene, shipped or derived from its URDF.
 ``evaluation``  exact image Jacobian, Cramér–Rao bound of the joints, tool pose error, feature errors.
 ``messages``    ground-truth messages (camera_info with the world P, marker positions).
 ``sim_node``    the ROS node ``stereo_arm_sim`` (executable ``sim_node``) wrapping one world.
