@@ -99,14 +99,17 @@ def main():
     parser.add_argument('--parallel', type=int, default=5, help='demos at once, each on its own ROS domain')
     parser.add_argument('--timeout', type=float, default=1500.0, help='seconds allowed per demo')
     parser.add_argument('--rows', nargs='*', default=None, help='scene:task pairs (default: every row)')
-    parser.add_argument('--from-runs', type=Path, default=None,
-                        help="the runs.json of an earlier invocation: judge and write those runs again")
+    parser.add_argument('--from-runs', type=Path, nargs='+', default=None,
+                        help="the runs.json of earlier invocations: judge and write those runs together")
     args = parser.parse_args()
     rows = [tuple(r.split(':')) for r in args.rows] if args.rows else ROWS
     if args.from_runs:
-        saved = json.loads(args.from_runs.read_text())
-        results, wall, load_before, load_after = saved['results'], saved['wall'], saved['load'][0], saved['load'][1]
-        uptime = saved['uptime']
+        saved = [json.loads(path.read_text()) for path in args.from_runs]
+        results = [r for one in saved for r in one['results']]
+        wall = sum(one['wall'] for one in saved)
+        load_before, load_after, uptime = saved[0]['load'][0], saved[-1]['load'][1], saved[-1]['uptime']
+        args.runs = sum(one.get('runs', 1) for one in saved)
+        args.parallel = saved[0].get('parallel', args.parallel)
     else:
         load_before = os.getloadavg()
         work = Path(tempfile.mkdtemp(prefix='bench_scenes-'))
@@ -119,13 +122,14 @@ def main():
         load_after = os.getloadavg()
         uptime = subprocess.run(['uptime'], capture_output=True, text=True).stdout.strip()
         (work / 'runs.json').write_text(json.dumps({'results': results, 'wall': wall, 'uptime': uptime,
-                                                    'load': [load_before, load_after]}))
+                                                    'load': [load_before, load_after], 'runs': args.runs,
+                                                    'parallel': args.parallel}))
         print(f'bench_scenes: runs in {work} (runs.json: judge again with --from-runs)')
     results = [judge(r) for r in results]
     failed = [f'{r["scene"]} {r["task"]}: {r.get("servo_state") or "no servo"} (exit {r["code"]})'
               for r in results if r.get('servo_state') != 'converged']
     body = (f'{args.runs} run(s) per row, {args.parallel} demos at once (each on its own ROS domain, rendered '
-            f'images and the tracker, `--no-record`), {wall / 60:.1f} min wall time. Machine load: '
+            f'images and the tracker, `--no-record`), {wall / 60:.1f} min wall time in all. Machine load: '
             f'1/5/15-min load averages {", ".join(f"{x:.1f}" for x in load_before)} at the start and '
             f'{", ".join(f"{x:.1f}" for x in load_after)} at the end (`uptime`: {uptime}); the acquisition '
             'times are those of that load, not of an idle machine.\n\n'
@@ -136,10 +140,17 @@ def main():
             '(sigma 0.25 px); < 1 is within. Null-space drift: the largest joint component of q* - q_goal, a '
             'self-motion no image can see (the servo takes the minimum-norm '
             'motion, `null_space_gain` 0); demo.json reports the same split from the learned model as '
-            '`joint_drift`.\n')
+            '`joint_drift`. The scenes\' `home` tasks (start = goal) converge at the first frame and are left '
+            'out; `scene_puma_tags.yaml` (the PUMA with tags) is not among the rows. The acquisition target of '
+            'issue 13 (<= 25 s on an idle machine) cannot be judged from these loaded runs.\n')
     if failed:
         body += '\nNot converged: ' + '; '.join(failed) + '.\n'
-    write_section('scenes', TITLE, body, command='python benchmarks/bench_scenes.py ' + ' '.join(sys.argv[1:]))
+    # the command that ran the demos (--from-runs only judges them again; its paths stay out of the section)
+    command = (f'python benchmarks/bench_scenes.py --runs 1 --parallel {args.parallel}'
+               + (f' (run {len(args.from_runs)} times, judged together with --from-runs)' if args.from_runs
+                  and len(args.from_runs) > 1 else '') if args.from_runs else
+               'python benchmarks/bench_scenes.py ' + ' '.join(sys.argv[1:]))
+    write_section('scenes', TITLE, body, command=command)
     print(body)
 
 
