@@ -29,10 +29,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -59,11 +61,20 @@ def run_demo(out: Path, extra: list, timeout: float = 900.0) -> dict:
         env = dict(os.environ, **ros_environment(domain, out / 'ros_log'))
         cmd = [sys.executable, '-m', 'projective_servo.cli', 'demo', '--out', str(out), '--no-analyze', *extra]
         t0 = time.monotonic()
+        # its own session: on a timeout the demo and the nodes it started are stopped as one group
+        proc = subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                start_new_session=True)
         try:
-            proc = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=timeout)
-            log, code = proc.stdout + proc.stderr, proc.returncode
-        except subprocess.TimeoutExpired as exc:
-            log, code = f'timed out after {timeout} s: {exc}', -1
+            log, _ = proc.communicate(timeout=timeout)
+            code = proc.returncode
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGINT)
+            try:
+                log, _ = proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                log, _ = proc.communicate()
+            log, code = f'{log}\ntimed out after {timeout:.0f} s', -1
         wall = time.monotonic() - t0
     out.mkdir(parents=True, exist_ok=True)
     (out / 'bench.log').write_text(log)
@@ -137,7 +148,7 @@ def table(results: dict, sync: dict) -> str:
     return '\n'.join(lines)
 
 
-def body(results: dict, sync: dict, task: str, loads: list, failures: list) -> str:
+def body(results: dict, sync: dict, task: str, loads: list, failures: list, parallel: bool = False) -> str:
     rounds = max((len(r) for r in results.values()), default=0)
     text = (f'Task `{task}` of the PUMA scene, rendered images at real time (`projective-servo demo`, every node '
             f'its own process), {rounds} run(s) per row as the time allowed (the issue asks for 5), medians over '
@@ -155,6 +166,10 @@ def body(results: dict, sync: dict, task: str, loads: list, failures: list) -> s
             'the first 5 frames; every run converges (the loaded row: convergence only). The `targets` column '
             'judges the worst run of the row; a target missed is a finding, not tuned away.\n\n'
             f'Machine load (1, 5, 15-min load averages as uptime gives them): {"; ".join(loads)}.')
+    if parallel:
+        text += ('\n\nRun concurrently (`--parallel`): in each round the runs of rows `default` and `latency` '
+                 '(compensation on and off) at the same time, then the two `loaded` runs at the same time with '
+                 'the background processes: every run of a round shared the machine with the others of its wave.')
     if failures:
         text += '\n\nRuns that did not converge: ' + '; '.join(failures) + '.'
     return text
@@ -178,6 +193,9 @@ def main():
     parser.add_argument('--until', default=None, help='UTC HH:MM: no round is started that would end after it')
     parser.add_argument('--task', default='bent_paper')
     parser.add_argument('--keep', type=Path, default=None, help='keep the run folders here')
+    parser.add_argument('--parallel', action='store_true',
+                        help='run the rows without background load at the same time, then the loaded row\'s '
+                             'runs at the same time (on a busy machine: so that a round ends in time)')
     parser.add_argument('--no-write', action='store_true')
     args = parser.parse_args()
     rows = [r for r in args.rows.split(',') if r]
@@ -194,27 +212,41 @@ def main():
     loads = [f'before {_load()}']
     results = {(row, comp): [] for row in rows for comp in comps}
     failures, longest = [], 0.0
+    # waves: the rows without background load together (--parallel), then the loaded row's runs
+    plain = [key for key in results if key[0] != 'loaded']
+    loaded = [key for key in results if key[0] == 'loaded']
+    waves = ([plain] if plain else []) + ([loaded] if loaded else []) if args.parallel else [[key] for key in results]
+    text = ''
     for k in range(args.runs):
-        if k and time.time() + longest * len(results) > deadline:
+        if k and time.time() + longest * len(waves) > deadline:
             print(f'bench_live_loop: round {k + 1} would end after {args.until} UTC: stopping', flush=True)
             break
-        for (row, comp), runs in results.items():
-            out = base / f'{row}-{comp}-{k}'
-            extra = ['--task', args.task, *ROWS[row], *([] if comp == 'on' else COMPENSATION_OFF)]
-            busy = busy_processes() if row == 'loaded' else []
+        for wave in waves:
+            timeout = min(900.0, deadline - time.time())
+            if timeout < 60:
+                print(f'bench_live_loop: no time left for {wave} in round {k + 1}', flush=True)
+                continue
+            busy = busy_processes() if wave[0][0] == 'loaded' else []
+            t0 = time.monotonic()
             try:
-                summary = run_demo(out, extra)
+                with ThreadPoolExecutor(len(wave)) as pool:
+                    summaries = list(pool.map(
+                        lambda key, k=k, timeout=timeout: run_demo(base / f'{key[0]}-{key[1]}-{k}',
+                                             ['--task', args.task, *ROWS[key[0]],
+                                              *([] if key[1] == 'on' else COMPENSATION_OFF)], timeout), wave))
             finally:
                 for p in busy:
                     p.kill()
                     p.wait()
-            longest = max(longest, summary['wall_s'])
-            fig = figures(summary)
-            if not fig['converged']:
-                failures.append(f'{row}/{comp} run {k + 1}: {fig["state"]} ({out})')
-            print(f'{row} compensation={comp} run {k + 1}: {json.dumps(fig)}', flush=True)
-            runs.append(fig)
-        text = body(results, sync, args.task, loads + [f'after round {k + 1} {_load()}'], failures)
+            longest = max(longest, time.monotonic() - t0)
+            for (row, comp), summary in zip(wave, summaries):
+                fig = figures(summary)
+                if not fig['converged']:
+                    failures.append(f'{row}/{comp} run {k + 1}: {fig["state"]}')
+                print(f'{row} compensation={comp} run {k + 1}: {json.dumps(fig)}', flush=True)
+                results[(row, comp)].append(fig)
+        text = body(results, sync, args.task, loads + [f'after round {k + 1} {_load()}'], failures,
+                    args.parallel)
         if not args.no_write:
             write_section('live_loop', 'The servo on the live graph (issue 11)', text)
     print(text)
