@@ -145,7 +145,9 @@ def test_install_layout(colcon_install):
     assert (share / 'package.xml').is_file()
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'projective_servo').is_file()
     installed = {p.name for p in (share / 'config').iterdir()}
-    assert installed == {p.name for p in (REPO / 'config').iterdir() if p.suffix in ('.yaml', '.xml')}
+    assert installed == {p.name for p in (REPO / 'config').iterdir() if p.suffix in ('.yaml', '.xml')} | {'robots'}
+    robots = {p.name for p in (share / 'config' / 'robots').iterdir()}   # the robot profiles (issue 13)
+    assert robots == {p.name for p in (REPO / 'config' / 'robots').glob('*.yaml')} and len(robots) >= 3
     launch = {p.name for p in (share / 'launch').iterdir()}
     assert launch == {p.name for p in (REPO / 'launch').glob('*.launch.py')} and len(launch) >= 2
 
