@@ -295,12 +295,13 @@ def phase_quality(run: RunData, phase: ServoPhase, tolerance_px: float, q_goal=N
     from ..loop_quality import loop_quality
     q_star, source = goal_configuration(run, phase, q_goal)
     times, errors = phase_errors(phase)
-    if q_star is None or len(errors) == 0:
+    joints = phase.joints
+    if q_star is None or joints is None or len(joints) == 0 or len(errors) == 0:
         return None, source
-    if len(q_star) != phase.joints.position.shape[1]:
+    if len(q_star) != joints.position.shape[1]:
         raise BagError(f'the goal configuration has {len(q_star)} joints, the joint states '
-                       f'{phase.joints.position.shape[1]} ({", ".join(phase.joints.names)})')
-    return loop_quality(phase.joints.position, q_star, times, errors, tolerance_px), source
+                       f'{joints.position.shape[1]} ({", ".join(joints.names)})')
+    return loop_quality(joints.position, q_star, times, errors, tolerance_px), source
 
 
 #: the latency stages, in the order of the pipeline: (key, label)
