@@ -105,32 +105,9 @@ def _image_cdr(data: bytes, t: float, frame: str, width: int, height: int, offse
     return TS.serialize_cdr(msg, 'sensor_msgs/msg/Image')
 
 
-def write_run_bag(path, rng, sigma=0.3, hold_frames=12, move_frames=15, servo_frames=120,
-                  servo_task='translate', model=None, images=None, image_size=(768, 576), clock=True,
-                  wall_stamps=False, chunk_size=None) -> RecordedRun:
-    """Simulate and record one run; see the module docstring. ``model`` skips the calibration.
-
-    ``clock``: record ``/clock`` (the simulated time at each frame, received at the frame's
-    instant). ``wall_stamps``: stamp the messages on the log-time (wall) clock, ``T0`` + sim time.
-
-    ``images``: (left, right) lists of rgb8 frames (bytes) cycled through, one pair per camera
-    frame on the two image topics (a bag the size of an image-mode demo); default none.
-    """
-    from projective_servo.calibration.protocol import paper_protocol
-    from projective_servo.servo import (
-        ServoConfig,
-        ServoController,
-        ServoState,
-        average_frames,
-    )
-    from sim_bridge.world import StereoArmWorld
-
-    world = StereoArmWorld(render=False)
-    names, kinds = list(world.joint_names), list(world.joint_kinds)
-    dt = world.frame_period
-    q0, _ = world.task('paper')
+def _open_writer(path, chunk_size, clock: bool, images) -> BagWriter:
+    """A bag writer with the run's topics (``/clock`` and the image topics when asked)."""
     w = BagWriter(path) if chunk_size is None else BagWriter(path, chunk_size=chunk_size)
-    offset_ns = T0 if wall_stamps else 0
     for topic, typ in (('/stereo/features', 'sensor_msgs/msg/PointCloud2'),
                        ('/joint_states', 'sensor_msgs/msg/JointState'),
                        ('/joint_trajectory_controller/joint_trajectory', 'trajectory_msgs/msg/JointTrajectory'),
@@ -146,6 +123,64 @@ def write_run_bag(path, rng, sigma=0.3, hold_frames=12, move_frames=15, servo_fr
     if images is not None:
         for side in ('left', 'right'):
             w.add_topic(f'/stereo/{side}/image_raw', 'sensor_msgs/msg/Image', [qos_profile(depth=5)])
+    return w
+
+
+def _record_servo(w, world, model, goal, names, frame, log_ns, clock, servo_frames) -> tuple[list, int]:
+    """The servo phase: the core controller against the world, its commands, errors and statuses."""
+    from projective_servo.servo import ServoConfig, ServoController, ServoState
+    cfg = ServoConfig(joints=tuple(names), velocity_limits=world.velocity_limits, position_lower=world.lower_limits,
+                      position_upper=world.upper_limits)
+    ctl = ServoController(cfg, model)
+    ctl.set_goal(goal)
+    assert ctl.start(world.joint_positions())[0]
+    states, commands = [], 0
+    v = np.zeros(len(names))
+    # the node's status when ~/start answered (idle statuses come with every frame before it)
+    w.write('/servo/status', _status_cdr(0, 'started', {'state': 'idle'}), log_ns(clock['t']))
+    for _ in range(servo_frames):
+        t = clock['t']
+        f = frame(world.joint_positions(), v)
+        out = ctl.step(f, world.joint_positions(), t)
+        received = log_ns(t, FEATURE_DELAY_NS + COMMAND_DELAY_NS)
+        w.write('/servo/error', _floats_cdr(out.error), received - 100_000)
+        w.write('/joint_velocity_controller/commands', _floats_cdr(out.command), received)
+        w.write('/servo/status', _status_cdr(int(out.level), out.message, {
+            'state': out.state.name.lower(), 'iteration': out.iteration, 'error_rms_px': out.error_rms_px,
+            'error_max_px': out.error_max_px, 'markers_used': ','.join(map(str, out.markers_used))}),
+            received + 100_000)
+        commands += 1
+        states.append(out.state)
+        if out.state != ServoState.RUNNING:
+            break
+        v = world.command_velocity(out.command)
+        world.step()
+    return states, commands
+
+
+def write_run_bag(path, rng, sigma=0.3, hold_frames=12, move_frames=15, servo_frames=120,
+                  servo_task='translate', model=None, images=None, image_size=(768, 576), clock=True,
+                  wall_stamps=False, chunk_size=None) -> RecordedRun:
+    """Simulate and record one run; see the module docstring. ``model`` skips the calibration.
+
+    ``clock``: record ``/clock`` (the simulated time at each frame, received at the frame's
+    instant). ``wall_stamps``: stamp the messages on the log-time (wall) clock, ``T0`` + sim time.
+
+    ``images``: (left, right) lists of rgb8 frames (bytes) cycled through, one pair per camera
+    frame on the two image topics (a bag the size of an image-mode demo); default none.
+    """
+    from projective_servo.calibration.protocol import paper_protocol
+    from projective_servo.servo import (
+        average_frames,
+    )
+    from sim_bridge.world import StereoArmWorld
+
+    world = StereoArmWorld(render=False)
+    names, kinds = list(world.joint_names), list(world.joint_kinds)
+    dt = world.frame_period
+    q0, _ = world.task('paper')
+    w = _open_writer(path, chunk_size, clock, images)
+    offset_ns = T0 if wall_stamps else 0
     count = {'frames': 0}
     record_clock = clock
     clock = {'t': 0.0}
@@ -209,32 +244,7 @@ def write_run_bag(path, rng, sigma=0.3, hold_frames=12, move_frames=15, servo_fr
     w.write('/servo/status', _status_cdr(0, 'goal captured from 10 frames: markers all', {'state': 'idle'}),
             log_ns(clock['t'] - dt, FEATURE_DELAY_NS + 500_000))      # just after the last frame's features
     q = move_to(q, q_start, 2 * move_frames)
-    cfg = ServoConfig(joints=tuple(names), velocity_limits=world.velocity_limits, position_lower=world.lower_limits,
-                      position_upper=world.upper_limits)
-    ctl = ServoController(cfg, model)
-    ctl.set_goal(goal)
-    assert ctl.start(world.joint_positions())[0]
-    states, commands = [], 0
-    v = np.zeros(len(q))
-    # the node's status when ~/start answered (idle statuses come with every frame before it)
-    w.write('/servo/status', _status_cdr(0, 'started', {'state': 'idle'}), log_ns(clock['t']))
-    for _ in range(servo_frames):
-        t = clock['t']
-        f = frame(world.joint_positions(), v)
-        out = ctl.step(f, world.joint_positions(), t)
-        received = log_ns(t, FEATURE_DELAY_NS + COMMAND_DELAY_NS)
-        w.write('/servo/error', _floats_cdr(out.error), received - 100_000)
-        w.write('/joint_velocity_controller/commands', _floats_cdr(out.command), received)
-        w.write('/servo/status', _status_cdr(int(out.level), out.message, {
-            'state': out.state.name.lower(), 'iteration': out.iteration, 'error_rms_px': out.error_rms_px,
-            'error_max_px': out.error_max_px, 'markers_used': ','.join(map(str, out.markers_used))}),
-            received + 100_000)
-        commands += 1
-        states.append(out.state)
-        if out.state != ServoState.RUNNING:
-            break
-        v = world.command_velocity(out.command)
-        world.step()
+    states, commands = _record_servo(w, world, model, goal, names, frame, log_ns, clock, servo_frames)
     w.close()
     world.close()
     return RecordedRun(path, obs, model, states, commands, hold_frames, q_goal)
