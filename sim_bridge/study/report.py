@@ -119,6 +119,17 @@ def findings(rows) -> list[str]:
     return out
 
 
+def _save_figure(plt, fig, path, title: str = '') -> Path:
+    """Title, lay out, write (PNG, 90 dpi) and close a report figure; its path."""
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def plot_decay(results, path, title: str = '') -> Path:
     """The image error decay (Fig. 5 style) of one case per method: one panel per method, log scale.
 
@@ -145,13 +156,7 @@ def plot_decay(results, path, title: str = '') -> Path:
         ax.grid(True, which='both', alpha=0.3)
     axes[0][0].set_ylabel('|image error| (px)')
     axes[0][0].legend(fontsize=7, loc='upper right')
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save_figure(plt, fig, path, title)
 
 
 def plot_joints(results, path, title: str = '') -> Path:
@@ -183,13 +188,7 @@ def plot_joints(results, path, title: str = '') -> Path:
         ax.grid(True, alpha=0.3)
     if results:
         axes[0][0].legend(fontsize=7)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save_figure(plt, fig, path, title)
 
 
 # -- tables over scenes and task families -------------------------------------------------------
