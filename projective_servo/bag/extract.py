@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import topics
+from ..calibration.problem import MIN_MARKERS
 from ..errors import BagError, InputError, ProjectiveServoError
 from ..features import StereoFeatures, unpack_points
 from .reader import BagInfo, BagReader, DecodedMessage
@@ -436,8 +437,12 @@ def acquisition_observations(run: RunData, model=None, min_frames: int = 1, fram
         if inside.sum() < min_frames:
             continue
         with np.errstate(invalid='ignore'), _quiet():
-            views_l.append(np.nanmean(run.features.left[inside], axis=0))
-            views_r.append(np.nanmean(run.features.right[inside], axis=0))
+            left = np.nanmean(run.features.left[inside], axis=0)
+            right = np.nanmean(run.features.right[inside], axis=0)
+        if (np.isfinite(left).all(axis=1) & np.isfinite(right).all(axis=1)).sum() < MIN_MARKERS:
+            continue    # a pose the estimation cannot use (the calibrator's trial plan drops it too)
+        views_l.append(left)
+        views_r.append(right)
         views_q.append(js.position[i0:i1].mean(axis=0))
     if not views_q:
         raise BagError(f'{run.path}: no acquisition phase: the joints never stood still with features '
