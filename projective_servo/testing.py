@@ -10,6 +10,7 @@ from __future__ import annotations
 import fcntl
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from .resources import config_file
 
 __all__ = ['DomainLease', 'ros_environment', 'spin_until', 'random_projective_frame']
 
-_LOCK_DIR = Path('/tmp/projective_servo_test_domains')
+_LOCK_DIR = Path(tempfile.gettempdir()) / 'projective_servo_test_domains'
 _SOURCE_TREE = Path(__file__).resolve().parent.parent
 
 

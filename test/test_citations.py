@@ -1,7 +1,7 @@
 """The repository is complete on its own: what its code and documents cite is in it.
 
-* no path of a particular machine (``/work/``, ``/home/``) and no notes outside the repository
-  (``shared/notes``, ``../shared``) are cited;
+* no path of a particular machine (a work or home folder) and no notes outside the repository
+  (:data:`FOREIGN` lists the patterns) are cited;
 * every ``doc/<name>.md`` cited in the code, the tests, the benchmarks or the documents exists;
 * every file or folder ARCHITECTURE.md names (in backquotes) exists, so that it stays true.
 """
