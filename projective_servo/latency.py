@@ -35,7 +35,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ['DELAY_STEP', 'HISTORY_HORIZON', 'MAX_ACTUATION_DELAY', 'JointHistory', 'JointPredictor',
+__all__ = ['DELAY_STEP', 'DELAY_WINDOWS', 'HISTORY_HORIZON', 'MAX_ACTUATION_DELAY', 'JointHistory', 'JointPredictor',
            'estimate_actuation_delay', 'latency_correction']
 
 #: how far back the nodes' joint-state histories reach (s): more than any camera pipeline's latency,
@@ -47,6 +47,12 @@ DELAY_STEP = 0.001
 #: the coarse search's grid, in DELAY_STEPs (then refined on DELAY_STEP below the shortest coarse fit): finer
 #: than a joint-state period (10 ms), so that a coarse delay falls in every span of delays that fit exactly
 COARSE = 5
+#: the spans of the newest joint states the delay is fitted on first (s), shortest first: a few frames of
+#: commands, so that a delay that changes is followed within them (:func:`estimate_actuation_delay`)
+DELAY_WINDOWS = (0.25, 0.5, 1.0)
+#: a window tells the delays apart when its best fit is below this fraction of its worst (the commands'
+#: changes in it explain 90 % of the misfit of the worst delay; else the next window is tried)
+WINDOW_CONTRAST = 0.1
 
 
 class JointHistory:
@@ -177,25 +183,35 @@ class _Commands:
 
 
 def estimate_actuation_delay(command_times, commands, times, velocities, max_delay: float = MAX_ACTUATION_DELAY,
-                             step: float = DELAY_STEP) -> float | None:
+                             step: float = DELAY_STEP, windows=DELAY_WINDOWS) -> float | None:
     """The delay from a command's sending to its showing in the measured joint velocities (s), or None.
 
     The delay ``tau`` on a grid of ``step`` over ``[0, max_delay]`` (searched on a coarse grid of
     :data:`COARSE` steps first, then refined below its shortest fit) whose commands, delayed by it, fit
     the velocities best: the mean over samples of ``|v(t_k) - c(t_k - tau)|^2``, ``c`` the command in
-    force (piecewise constant); samples before the first command (delayed) do not count. None when
-    the data cannot tell the delays apart (no command changed in the span: every delay fits alike).
-    Among the delays that fit (within 1 % of the best fit or 0.1 % of the spread: joint states
-    sampled every 10 ms leave a span of delays that fit exactly), the shortest: the prediction then
-    falls short of the truth by at most a joint-state period, never past it (a prediction too far
-    ahead changes the loop as much as one too short).
+    force (piecewise constant); samples before the first command (delayed) do not count. Among the
+    delays that fit (within 1 % of the best fit: joint states sampled every 10 ms leave a span of
+    delays that fit exactly), the shortest: the prediction then falls short of the truth by at most a
+    joint-state period, never past it (a prediction too far ahead changes the loop as much as one too
+    short).
+
+    The delay can change within the history (on a loaded machine the simulated graph's grew from 60
+    to 110-210 ms within one servo run), and a fit over all of it follows the large velocity changes
+    of the motion's start. So the newest samples decide: the fit is made on the samples of the last
+    ``windows[0]`` s, and only when their commands did not change enough to tell the delays apart (a
+    best fit above :data:`WINDOW_CONTRAST` of the worst: velocities at rest or at the speed limit, or
+    changes of the command below the velocities' noise; or no change of the command in force in the
+    window at the delay found) on the next longer window, the whole history last. None when even the
+    whole history cannot tell (no command changed in the span: every delay fits alike).
 
     Parameters
     ----------
     command_times : (C,) increasing, commands : (C, n)
         When each command was sent (the clock of the joint states' stamps) and its joint velocities.
-    times : (K,), velocities : (K, n)
+    times : (K,) increasing, velocities : (K, n)
         The joint states' stamps and measured velocities.
+    windows : sequence of float
+        The spans of newest samples tried before the whole history (s), shortest first.
 
     >>> ct, c = [0.0, 0.1, 0.2], [[0.0], [1.0], [0.5]]
     >>> t = np.arange(0.0, 0.4, 0.01); v = np.where(t < 0.13, 0.0, np.where(t < 0.23, 1.0, 0.5))[:, None]
@@ -211,29 +227,36 @@ def estimate_actuation_delay(command_times, commands, times, velocities, max_del
     if len(ct) < 2 or len(t) == 0 or v.shape[1] != c.shape[1]:
         return None
     pairs = np.sum((v[:, None, :] - c[None, :, :]) ** 2, axis=2)                     # (K, C): sample k, command j
-    rows = np.arange(len(t))[None, :]
 
-    def fits(delays):
-        index = np.searchsorted(ct, t[None, :] - delays[:, None], side='right') - 1     # (D, K)
+    def fits(delays, rows):
+        index = np.searchsorted(ct, t[rows][None, :] - delays[:, None], side='right') - 1     # (D, K')
         known = index >= 0
         counts = known.sum(axis=1)
-        total = np.where(known, pairs[rows, np.maximum(index, 0)], 0.0).sum(axis=1)
+        total = np.where(known, pairs[rows[None, :], np.maximum(index, 0)], 0.0).sum(axis=1)
         return np.where(counts > 0, total / np.maximum(counts, 1), np.nan)
 
-    # a coarse grid of COARSE steps, then the shortest fitting delay refined on ``step`` below it
     coarse = np.arange(0.0, max_delay + 1e-12, COARSE * step)
-    fit = fits(coarse)
-    if not np.isfinite(fit).any():
-        return None
-    best, worst = np.nanmin(fit), np.nanmax(fit)
-    spread = worst - best
-    if not spread > 1e-12 + 0.1 * worst:        # the commands did not change: any delay fits
-        return None
-    tolerance = best + 1e-12 + max(0.01 * best, 0.001 * spread)
-    first = coarse[np.flatnonzero(fit <= tolerance)[0]]
-    fine = np.arange(max(first - COARSE * step, 0.0), first + 1e-12, step)
-    fine_fit = fits(fine)
-    return float(fine[np.flatnonzero(fine_fit <= tolerance)[0]]) if (fine_fit <= tolerance).any() else float(first)
+    for span in [w for w in windows if t[-1] - w > t[0]] + [math.inf]:
+        rows = np.flatnonzero(t >= t[-1] - span)
+        fit = fits(coarse, rows)
+        if not np.isfinite(fit).any():
+            continue
+        best, worst = np.nanmin(fit), np.nanmax(fit)
+        if not worst - best > 1e-12 + 0.1 * worst:      # the commands did not change: any delay fits
+            continue
+        if span < math.inf and best > WINDOW_CONTRAST * worst:
+            continue            # too little excitation to tell the delays apart: a longer window
+        # the shortest fitting delay on the coarse grid, then refined on ``step`` below it
+        tolerance = 1.01 * best + 1e-9 * worst + 1e-15
+        first = coarse[np.flatnonzero(fit <= tolerance)[0]]
+        seen = np.searchsorted(ct, t[rows] - first, side='right') - 1
+        if span < math.inf and not np.ptp(c[seen[seen >= 0]], axis=0).any():
+            continue            # no command's start in the window: it bounds the delay from below only
+        fine = np.arange(max(first - COARSE * step, 0.0), first + 1e-12, step)
+        fine_fit = fits(fine, rows)
+        return float(fine[np.flatnonzero(fine_fit <= tolerance)[0]]) if (fine_fit <= tolerance).any() \
+            else float(first)
+    return None
 
 
 class JointPredictor:

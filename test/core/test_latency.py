@@ -120,3 +120,35 @@ def test_predictor_refuses_joint_states_of_another_clock():
     assert p.at_effect(1.7e9 + 0.05) is None
     assert p.at_effect(2.9) is None                       # 'now' before the newest reading
     np.testing.assert_allclose(p.at_effect(3.5), [0.0])   # the same clock: standing (the command is not of it)
+
+
+def _slowing_arm(sigma=0.0, seed=0):
+    """A servo run's commands at 20 Hz (a ramp, then an exponential decay toward the goal) acting 60 ms
+    after their sending until 1 s, 200 ms after (the simulated graph's delay grew so near the goal on a
+    loaded machine), joint velocities at 100 Hz with noise ``sigma``."""
+    ct = np.arange(0.0, 2.0, 0.05)
+    j = np.arange(len(ct))
+    size = np.minimum(j / 6, 1.0) * 0.85 ** np.maximum(j - 12, 0)
+    c = np.stack([0.4 * size * np.cos(0.2 * j), -0.3 * size], axis=1)
+    delay = np.where(ct < 1.0, 0.06, 0.2)
+    t = np.arange(0.0, 2.0, 0.01)
+    k = np.searchsorted(ct + delay, t, side='right') - 1
+    v = np.where(k[:, None] >= 0, c[np.maximum(k, 0)], 0.0)
+    return ct, c, t, v + np.random.default_rng(seed).normal(0.0, sigma, v.shape)
+
+
+def test_actuation_delay_follows_a_delay_that_grows_near_the_goal():
+    """The newest commands decide, small as they are: a fit over the whole history gave 51 ms here,
+    led by the large changes of the start."""
+    ct, c, t, v = _slowing_arm()
+    assert np.linalg.norm(np.diff(c[-8:], axis=0), axis=1).max() < 0.004          # small changes only
+    assert 0.189 <= estimate_actuation_delay(ct, c, t, v) <= 0.2
+    assert 0.189 <= estimate_actuation_delay(ct, c, t, _slowing_arm(0.005)[3]) <= 0.211   # noise ~ the changes
+    # noise 10-30 times the newest changes: they cannot tell, the longer history does (not a random delay)
+    for seed in range(4):
+        assert 0.05 <= estimate_actuation_delay(ct, c, t, _slowing_arm(0.05, seed)[3]) <= 0.061, seed
+    # only the start's delay when the newest samples show no command's start (arm at rest since)
+    held = np.vstack([c[:30], np.repeat(c[29:30], 10, axis=0)])
+    k = np.searchsorted(ct + 0.06, t, side='right') - 1
+    v_held = np.where(k[:, None] >= 0, held[np.maximum(k, 0)], 0.0)
+    assert 0.049 <= estimate_actuation_delay(ct, held, t, v_held) <= 0.06 + 1e-9
