@@ -15,7 +15,7 @@ calibrator:
     image_size: []                  # [width, height] px, for border_margin_px; [] = stop only when a marker is lost
     border_margin_px: 10.0          # px from the image border
     fractions: [-1.0, -0.5, 0.5, 1.0]   # override: the multi-angle protocol; [1.0] (default) = the paper's
-    return_to_zero: true            # back to the zero reference (and measured) after each joint
+    return_to_zero: true            # back to the zero reference (and measured) after each joint, unless its frames already agree
     overlap: true                   # the next pose asked for once settled, to start after the frames it needs
     continuous: false               # true: sweep each joint, views from the frames on the way (doc/acquisition_time.md)
     sweep_views_per_side: 8         # continuous: views kept per joint and side

@@ -16,6 +16,12 @@ which pose to command next; the calibrator node is a thin shell around it. For e
    over the markers, both coordinates and images): ``ceil((sigma / mean_error_px)^2)`` frames give
    a mean within ``mean_error_px`` (one standard error), at least one and at most
    ``frames_per_pose`` (a still camera whose frames agree needs one; a noisy one gets them all),
+4. leaves out a return to the zero reference between two trial motions once the frames averaged at
+   the zero reference so far give its mean within ``mean_error_px`` (``sigma / sqrt(frames)``): such
+   a view would only repeat it, so the arm goes from one joint's last trial pose straight to the next
+   joint's first (one move of both joints). The return at the end stays; with noisy frames (a real
+   camera) every return is measured as planned, since their frames are what averages the zero
+   reference down (the simulator's identical renders need none),
 
 With ``overlap``, the next pose is asked for as soon as the arm has settled, to start (``start_stamp``,
 on the stamps' clock) halfway between the predicted exposure of the last frame this pose needs and
@@ -139,6 +145,8 @@ class Acquisition(MeasuredViews):
         self.warnings: list[str] = []
         self._noise_sum = 0.0       # squared deviations of frames from their view's mean, pooled ...
         self._noise_dof = 0         # ... and their degrees of freedom
+        self._zero_frames = 0       # frames averaged in the kept views at the zero reference
+        self.returns_left_out = 0   # returns to the zero reference left out (step 4)
         self.frames_used: list[int] = []   # frames averaged per measured pose, in pose order
         self.view_stamps: list[tuple[float, float]] = []   # first and last frame stamp of each kept view
         # overlap: the next pose's start (stamps' clock) and the pose it starts from, once asked for early
@@ -223,6 +231,8 @@ class Acquisition(MeasuredViews):
     def _ask_early(self, settled: float) -> None:
         """Overlap: once settled, ask for the next pose to start after the frames this one needs."""
         period = self._period()
+        if self.settings.overlap and not self._no_overlap:
+            self._leave_out_return(self.index + 1)
         if (not self.settings.overlap or self._no_overlap or period is None
                 or self.index + 1 >= len(self.poses)):
             return
@@ -285,6 +295,24 @@ class Acquisition(MeasuredViews):
         """The trial plan's (largest negative, largest positive) motions per joint, or None without a plan."""
         return None if self.plan is None else self.plan.amplitudes_used()
 
+    def zero_reference_known(self) -> bool:
+        """The frames averaged at the zero reference so far give its mean within ``mean_error_px`` (step 4)."""
+        sigma, limit = self.noise_px(), self.settings.mean_error_px
+        return sigma is not None and limit > 0 and self._zero_frames > 0 and sigma <= limit * np.sqrt(self._zero_frames)
+
+    def _leave_out_return(self, i: int) -> None:
+        """Leave out pose ``i`` if it is a return to the zero reference before another pose, not needed (step 4)."""
+        if not 0 < i < len(self.poses) - 1 or not np.array_equal(self.poses[i], self.zero_reference):
+            return
+        if not self.zero_reference_known():
+            return
+        if self.plan is not None:
+            self.plan.leave_out(i)
+            self.poses = self.plan.poses
+        else:
+            self.poses = np.delete(self.poses, i, axis=0)
+        self.returns_left_out += 1
+
     def noise_px(self) -> float | None:
         """The frame-to-frame pixel noise (standard deviation) measured so far, or None before any."""
         return float(np.sqrt(self._noise_sum / self._noise_dof)) if self._noise_dof else None
@@ -342,6 +370,7 @@ class Acquisition(MeasuredViews):
 
         q = np.mean(self._current.q, axis=0) if self._current.q else self.target.copy()
         view = (q, mean(left), mean(right))
+        at_zero = np.array_equal(self.target, self.zero_reference)
         self._pool_noise(left, right)
         self.frames_used.append(len(frames))
         kept = True
@@ -351,6 +380,7 @@ class Acquisition(MeasuredViews):
                 self.warnings.append(f'pose {self.index + 1}: {reason}')
             self.poses = self.plan.poses    # revised: after a failed view, or a pose predicted to fail
         if kept:
+            self._zero_frames += len(frames) if at_zero else 0
             self.views.append(view)
             self.view_stamps.append((self._current.stamps[0], self._current.stamps[-1]))
         asked = None if self._early_index is None else self._early_target
@@ -360,6 +390,8 @@ class Acquisition(MeasuredViews):
         self._last_q = None
         self._no_overlap = False
         self._early_index, self.start_stamp, self.start_from = None, None, None
+        if asked is None or not np.array_equal(asked, self.target):   # not asked for (as it is) yet
+            self._leave_out_return(self.index)
         if self.index >= len(self.poses):
             self.phase = 'done'
         else:

@@ -198,6 +198,12 @@ class TrialPlan:
         self.notes.append(reason)
         return False, reason
 
+    def leave_out(self, index: int) -> None:
+        """Leave out the pose ``index``, a visit of the zero reference (the acquisition measured it well enough)."""
+        if self.tags[index] is not None:
+            raise InputError(f'trial plan: pose {index + 1} is a trial motion, not the zero reference')
+        del self.tags[index]
+
     def _later(self, index: int, k: int, side: float) -> list:
         """Indices of the tags of joint ``k``, side ``side`` after ``index``."""
         return [i for i in range(index + 1, len(self.tags))

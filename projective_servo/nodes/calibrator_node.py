@@ -111,7 +111,9 @@ class CalibratorSettings:
                                       'from growing (with image_size)', range=(0.0, 10000.0))
     fractions: tuple = setting((1.0,), "multiples of the amplitude visited per joint: [1.0] = the paper's protocol, "
                                'e.g. [-1.0, -0.5, 0.5, 1.0] = the multi-angle protocol')
-    return_to_zero: bool = setting(True, 'go back to the zero reference (and measure it) after each joint')
+    return_to_zero: bool = setting(True, 'go back to the zero reference (and measure it) after each joint; stop and '
+                                   'go leaves a return out when the frames averaged at the zero reference so far '
+                                   'give it within mean_error_px (calibration.acquisition)')
     overlap: bool = setting(True, 'ask for the next pose as soon as the arm has settled, to start (the header '
                             'stamp) just after the exposure of the last frame the pose needs, instead of when that '
                             "frame arrives (needs a trajectory controller that honours the header's start time; a "
@@ -536,6 +538,9 @@ class CalibratorNode(Node):
         self.model = model
         self.model_pub.publish(String(data=model.to_yaml()))
         self.acquisitions += 1
+        if getattr(acq, 'returns_left_out', 0):     # stop and go only (calibration.acquisition, step 4)
+            used += (f' {acq.returns_left_out} return(s) to the zero reference left out (its frames so far gave '
+                     f'it within mean_error_px).')
         short = f' {len(acq.warnings)} warning(s) (see the log).' if acq.warnings else ''
         self._finish(True, model.summary() + used + short)
 

@@ -152,3 +152,62 @@ def test_with_overlap_the_next_pose_starts_after_the_frames_and_no_frame_of_a_mo
     assert eager.phase == 'done' and len(eager_starts) > 4
     np.testing.assert_allclose(obs.q[:, 0], [0.0, 0.4, -0.4, 0.0], atol=2e-3)
     np.testing.assert_allclose(obs.left[:, 0, 0], 100.0 * obs.q[:, 0], atol=0.2)
+
+
+def test_returns_to_the_zero_reference_are_left_out_only_when_its_frames_already_give_it():
+    """Frames that agree: the return between two joints would repeat the zero reference's view, so the
+    arm goes from joint a's last pose straight to joint b's (the final return stays); noisy frames: every
+    return is measured, since their frames average the zero reference down."""
+    from projective_servo.calibration.trials import TrialPlan
+    rng = np.random.default_rng(1)
+    for sigma, returns in ((0.0, 1), (0.5, 2)):
+        plan = TrialPlan(np.zeros(2), ['revolute', 'revolute'], [0.4, 0.2], (-1.0, 1.0), return_to_zero=True)
+        assert [t is None for t in plan.tags] == [True, False, False, True, False, False, True]
+        acq = Acquisition(JOINTS, [0.0, 0.0], None, AcquisitionSettings(frames_per_pose=5, mean_error_px=0.02),
+                          now=0.0, plan=plan)
+        t, visited = 0.0, []
+        while not acq.done and t < 60.0:
+            if not visited or not np.array_equal(visited[-1], acq.command):
+                visited.append(acq.command.copy())
+            acq.on_joint_state(acq.command, np.zeros(2), t, t)
+            frame = _frame(t)
+            acq.on_features(StereoFeatures(t, frame.ids, frame.left + rng.normal(0, sigma, frame.left.shape),
+                                           frame.right + rng.normal(0, sigma, frame.right.shape)), t, t)
+            t += 0.05
+        assert acq.phase == 'done'
+        obs = acq.observations()
+        at_zero = ~obs.q.any(axis=1)
+        assert at_zero.sum() == returns + 1 and at_zero[0] and at_zero[-1], obs.q
+        assert acq.returns_left_out == 2 - returns
+        expected = [[0, 0], [0.4, 0], [-0.4, 0], [0, 0.2], [0, -0.2], [0, 0]] if sigma == 0 else \
+            [[0, 0], [0.4, 0], [-0.4, 0], [0, 0], [0, 0.2], [0, -0.2], [0, 0]]
+        np.testing.assert_allclose(np.array(visited), expected)
+        np.testing.assert_allclose(obs.q, expected)
+
+
+def test_with_overlap_a_needless_return_is_never_asked_for():
+    """Overlap asks for the next pose once settled: a needless return is left out before it is asked for."""
+    from projective_servo.calibration.trials import TrialPlan
+    from sim_bridge.joint_control import JointController
+    from sim_bridge.testing.acquisition_driver import drive
+    control = JointController(['a', 'b'], [-5.0, -5.0], [5.0, 5.0], [2.0, 2.0], 400.0)
+    plan = TrialPlan(np.zeros(2), ['revolute', 'revolute'], [0.4, 0.2], (-1.0, 1.0), return_to_zero=True)
+    acq = Acquisition(JOINTS, [0.0, 0.0], None, AcquisitionSettings(overlap=True), 0.0, plan=plan)
+    targets = []
+
+    def command(points, start):
+        targets.append(np.asarray(points[-1][1]))
+        control.command_trajectory([(t, list(q), list(v)) for t, q, v in points], start_time=start)
+
+    def frame():
+        pts = np.tile(control.q * 100.0, (5, 1)) + np.arange(10).reshape(5, 2)   # the image shows the arm
+        return StereoFeatures(control.time, np.arange(5), pts, pts + 100)
+
+    drive(acq, command, lambda dt: control.advance(round(dt * 400)),
+          lambda: (round(control.time, 6), control.q.copy(), control.velocity.copy()), frame, [2.0], [5.0])
+    assert acq.phase == 'done' and acq.returns_left_out == 1
+    expected = [[0, 0], [0.4, 0], [-0.4, 0], [0, 0.2], [0, -0.2], [0, 0]]
+    np.testing.assert_allclose(np.array(targets), expected)       # every command a pose, none repeated
+    obs = acq.observations()
+    np.testing.assert_allclose(obs.q, expected, atol=2e-3)
+    np.testing.assert_allclose(obs.left[:, 0] - [0, 1], 100.0 * obs.q, atol=0.2)     # each view shows its pose
