@@ -70,6 +70,7 @@ from projective_servo.nodes.conversions import (
     sec_to_stamp,
     stamp_to_sec,
 )
+from projective_servo.nodes.graph import listened_to
 from projective_servo.nodes.parameters import NodeParameters
 from projective_servo.nodes.running import run_node
 from projective_servo.settings import setting
@@ -312,8 +313,7 @@ class StereoArmSimNode(Node):
     def _consumers_present(self) -> bool:
         """Synchronous start: every sync topic has a publisher and the frame topic a subscriber."""
         frames = self._pub_features if self.settings.mode == 'ideal_features' else self._pub_left
-        return (all(self.count_publishers(t) > 0 for t in self._sync_topics)
-                and frames.get_subscription_count() > 0)
+        return all(self.count_publishers(t) > 0 for t in self._sync_topics) and listened_to(self, frames)
 
     def _on_timer(self):
         now = time.monotonic()

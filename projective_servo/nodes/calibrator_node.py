@@ -70,6 +70,7 @@ from ..robot import (
 )
 from ..settings import default_of, setting
 from .conversions import features_from_msg, sec_to_stamp, stamp_to_sec, status_msg
+from .graph import listened_to
 from .parameters import NodeParameters
 from .running import run_node
 
@@ -390,11 +391,11 @@ class CalibratorNode(Node):
                 response.message = f'acquire: {exc}; the arm was not moved'
                 self.get_logger().error(response.message)
                 return response
-        # a command published before the controller matched would be lost
-        if not await self._wait_for(lambda: self.trajectory_pub.get_subscription_count() > 0, st.pose_timeout):
+        # a command published before the controller matched would be lost (a recorder alone does not count)
+        if not await self._wait_for(lambda: listened_to(self, self.trajectory_pub), st.pose_timeout):
             response.success = False
-            response.message = (f'acquire: nobody subscribes to {topics.TRAJECTORY} (is the joint trajectory '
-                                f'controller running?); the arm was not moved')
+            response.message = (f'acquire: nobody but the bag recorder subscribes to {topics.TRAJECTORY} (is the '
+                                f'joint trajectory controller running?); the arm was not moved')
             self.get_logger().error(response.message)
             return response
         longest = max(self._move_duration(np.asarray(q0), p) for p in poses)

@@ -23,6 +23,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from .. import topics
+from .graph import listened_to, recorder_subscribes
 
 __all__ = ['DemoDriver', 'DemoOutcome', 'move_arm', 'run_demo']
 
@@ -101,8 +102,7 @@ class DemoDriver(Node):
 
     def recording(self, topic_names) -> list[str]:
         """The topics of ``topic_names`` the bag recorder (node ``bag_recorder``) does not subscribe to yet."""
-        return [t for t in topic_names
-                if not any(info.node_name == topics.RECORDER_NODE for info in self.get_subscriptions_info_by_topic(t))]
+        return [t for t in topic_names if not recorder_subscribes(self, t)]
 
     def call_trigger(self, service: str, timeout: float) -> tuple[bool, str]:
         client = self.create_client(Trigger, service)
@@ -121,18 +121,18 @@ class DemoDriver(Node):
                 resend_after: float = 1.5) -> bool:
         """Send a one-point trajectory and wait until /joint_states shows the arm settled there.
 
-        The trajectory is sent again while the arm has not started toward the target ``resend_after``
-        s after it: ``get_subscription_count() > 0`` counts any subscriber, and when another one (a
-        recorder) matched first the message went out before the arm's controller had matched and was
-        lost (issue 11: ``ros2 topic pub --once`` failed so, 2 times of 2).
+        It is sent once a subscriber other than the bag recorder has matched (:func:`.graph.listened_to`),
+        and again while the arm has not started toward the target ``resend_after`` s after it: a
+        subscriber that is not the arm's controller (a recorder of another name, a probe) may have
+        matched first, and the message then went out before the controller had matched and was lost
+        (issue 11: ``ros2 topic pub --once`` failed so, 2 times of 2).
         """
         msg = JointTrajectory()
         msg.joint_names = self.joints
         sec = int(duration)
         msg.points = [JointTrajectoryPoint(positions=[float(v) for v in q], velocities=[0.0] * len(q),
                                            time_from_start=Duration(sec=sec, nanosec=int((duration - sec) * 1e9)))]
-        if not self.spin_until(lambda: self.q is not None and self.trajectory_pub.get_subscription_count() > 0,
-                               10.0):
+        if not self.spin_until(lambda: self.q is not None and listened_to(self, self.trajectory_pub), 10.0):
             return False
         target = np.asarray(q, float)
 

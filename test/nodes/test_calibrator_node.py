@@ -20,6 +20,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from projective_servo import topics
 from projective_servo.calibration import calibrate, default_amplitudes, paper_protocol, trial_poses
 from projective_servo.features import StereoFeatures
 from projective_servo.model import ProjectiveModel
@@ -184,18 +185,26 @@ def test_overlap_starts_each_next_pose_at_a_stamp_and_measures_every_pose_where_
 
 
 def test_without_a_trajectory_controller_the_acquisition_is_refused_by_name(ros_context, tmp_path):
-    # the acquisition commands nothing before its trajectory topic has a subscriber: a first command
-    # published before the controller's subscription matched would be lost (the arm double once counted
-    # 12 of the 13 trajectories when its subscription matched after the zero reference was commanded)
+    # the acquisition commands nothing before its trajectory topic has a subscriber other than the bag
+    # recorder: a first command published before the controller's subscription matched would be lost (the
+    # arm double once counted 12 of the 13 trajectories when its subscription matched after the zero
+    # reference was commanded); a recorder that records the topic is no controller
     scene = puma_scene('paper')
     node = _node(ros_context, scene, tmp_path, pose_timeout=1.0)
     arm = ArmDouble(scene, 0.3, np.random.default_rng(0), controller=False, context=ros_context)
+    recorder = Node(topics.RECORDER_NODE, context=ros_context)
+    recorded = []
+    recorder.create_subscription(JointTrajectory, topics.TRAJECTORY, recorded.append, 10)
     with _acquiring(ros_context, node, arm) as (executor, client, probe):
+        executor.add_node(recorder)
+        assert spin_until(executor, lambda: node.trajectory_pub.get_subscription_count() > 0, timeout=10.0)
         response = _call(executor, client, timeout=30.0)
         assert not response.success
-        assert 'nobody subscribes to /joint_trajectory_controller/joint_trajectory' in response.message
-        assert 'not moved' in response.message
+        assert f'nobody but the bag recorder subscribes to {topics.TRAJECTORY}' in response.message
+        assert 'not moved' in response.message and not recorded
         assert not (tmp_path / 'MODEL.yaml').exists() and not (tmp_path / 'OBS.json').exists()
+        executor.remove_node(recorder)
+    recorder.destroy_node()
 
 
 def test_failed_acquisition_keeps_the_previous_model(ros_context, tmp_path):

@@ -91,6 +91,30 @@ def test_sent_once_the_trajectory_is_lost(ros_context, graph):
     driver.destroy_node()
 
 
+def test_with_the_bag_recorder_listening_first_the_trajectory_is_sent_once_the_arm_listens(ros_context):
+    """The bag recorder (node ``bag_recorder``) alone is nobody to send a trajectory to: move_to waits for
+    the arm's subscription, so that even sent once the trajectory reaches the arm."""
+    recorder = Node(topics.RECORDER_NODE, context=ros_context)
+    seen = []
+    recorder.create_subscription(JointTrajectory, topics.TRAJECTORY, seen.append, 10)
+    arm = LateArm(ros_context, delay=1.0)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(recorder)
+    executor.add_node(arm)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    driver = DemoDriver(JOINTS, context=ros_context)
+    try:
+        assert driver.move_to(TARGET, 1.0, timeout=20.0, resend_after=100.0)
+        np.testing.assert_allclose(arm.q, TARGET, atol=2e-3)
+        assert arm.received == 1 and len(seen) == 1
+    finally:
+        executor.shutdown()
+        thread.join(5)
+        for node in (driver, arm, recorder):
+            node.destroy_node()
+
+
 def test_the_command_line_names_what_does_not_fit():
     parser = argparse.ArgumentParser()
     move.add_arguments(parser)
