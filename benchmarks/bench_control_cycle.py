@@ -2,8 +2,9 @@
 
 The laws are the controller's, called as `ServoController.step` calls them (its default damping,
 scaled velocity limits and task rank): `projective_servo.model_law.model_law` (the default, ``law:
-model``), warm-started from the previous frame's joint target, along servo runs toward a goal (a new
-random start every 40 frames, 30 frames per second), and `projective_servo.control.servo_law` (eq. 47,
+model``), warm-started from the previous frame's joint target and with the horizon search on (the
+controller's ``divergence_growth_px``), along servo runs toward a goal (a new random start every 40
+frames, 30 frames per second), and `projective_servo.control.servo_law` (eq. 47,
 ``law: image``) on random configurations and errors.
 
 Usage: python benchmarks/bench_control_cycle.py [--repeats N]
@@ -47,13 +48,14 @@ def _image_law_cycles(model, cfg, markers, repeats, rng) -> dict:
     return times
 
 
-def _model_law_cycles(model, cfg, markers, repeats, rng) -> tuple[dict, float]:
-    """The default cycle along servo runs; also the fraction of frames whose solve converged."""
+def _model_law_cycles(model, cfg, markers, repeats, rng) -> tuple[dict, float, float]:
+    """The default cycle along servo runs; also the fractions of frames whose solve converged and that took a
+    shorter horizon."""
     n = model.n_joints
     q_goal = rng.uniform(-0.3, 0.3, n)
     goal = stack_views(*model.predict(q_goal, markers))
     times: dict = {'model law': [], 'cycle, model law (the default)': []}
-    converged = 0
+    converged = shorter = 0
     q = target = None
     for i in range(repeats):
         if i % RUN_FRAMES == 0:
@@ -63,14 +65,16 @@ def _model_law_cycles(model, cfg, markers, repeats, rng) -> tuple[dict, float]:
         J = model.image_jacobian(q, markers)
         t1 = time.perf_counter()
         law, step = model_law(model, q, e, markers, J, cfg.gain, cfg.scaled_velocity_limits, cfg.rank, None,
-                              None if target is None else target - q, cfg.singular_threshold, cfg.max_damping)
+                              None if target is None else target - q, cfg.singular_threshold, cfg.max_damping,
+                              None, cfg.divergence_growth_px)
         t2 = time.perf_counter()
         target = q + step.delta
         converged += bool(step.converged)
+        shorter += step.horizon < 1
         q = q + FRAME_DT * law.qdot
         times['model law'].append(t2 - t1)
         times['cycle, model law (the default)'].append(t2 - t0)
-    return times, converged / repeats
+    return times, converged / repeats, shorter / repeats
 
 
 def main():
@@ -85,7 +89,7 @@ def main():
     cfg = ServoConfig(joints=tuple(f'j{k}' for k in range(6)), velocity_limits=1.0)
     markers = list(range(7))
     times = _image_law_cycles(model, cfg, markers, args.repeats, rng)
-    model_times, converged = _model_law_cycles(model, cfg, markers, args.repeats, rng)
+    model_times, converged, shorter = _model_law_cycles(model, cfg, markers, args.repeats, rng)
     times.update(model_times)
     rows = ['| part | median (us) | p90 (us) | p99 (us) |', '| --- | --- | --- | --- |']
     for name, ts in times.items():
@@ -97,7 +101,9 @@ def main():
             f'after {WARM_UP} warm-up cycles, one process; load average {load:.1f} at the start (the machine is '
             f'shared). The model law (`model_law`, the controller\'s default) along servo runs, warm-started from '
             f'the previous frame\'s target as the controller does (a new random start every {RUN_FRAMES} frames; '
-            f'{100 * converged:.1f} % of its solves converged, the others fell back to eq. 47 within the cycle); '
+            f'{100 * converged:.1f} % of its solves converged, the others fell back to eq. 47 within the cycle; '
+            f'the horizon search on, as the controller runs it: {100 * shorter:.1f} % of the frames took a shorter '
+            f'horizon); '
             f'the image law (`servo_law`, eq. 47: damped least squares, velocity limits) on random configurations '
             f'and errors.\n\n' + '\n'.join(rows) +
             f'\n\nTarget: median <= 100 us per cycle. Measured median: {med:.1f} us with the default model law '

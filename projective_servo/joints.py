@@ -30,7 +30,7 @@ from .projection import check_matrix
 
 __all__ = ['REVOLUTE', 'PRISMATIC', 'JOINT_TYPES', 'J_ROTATION', 'J_TRANSLATION',
            'prot_generator', 'ptrans_generator', 'prot_exp', 'prot_log', 'ptrans_exp', 'ptrans_log',
-           'joint_exp', 'joint_log', 'exp_coefficients', 'check_generator']
+           'joint_exp', 'joint_log', 'exp_coefficients', 'revolute_mask', 'check_generator']
 
 REVOLUTE = 'revolute'
 PRISMATIC = 'prismatic'
@@ -43,6 +43,9 @@ J_TRANSLATION = np.array([[0., 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 0
 
 #: |sin(theta)| below which the logarithm of eq. (27) is refused.
 SIN_TOLERANCE = 1e-6
+
+_EYE4 = np.eye(4)
+_EYE4.flags.writeable = False        # shared by every evaluation: never written
 
 
 def prot_generator(H_J: np.ndarray) -> np.ndarray:
@@ -75,13 +78,22 @@ def exp_coefficients(q, kinds) -> tuple[np.ndarray, np.ndarray]:
     q : array_like, shape (n,)
         Joint displacements from the zero reference (rad or m).
     kinds : sequence of str, length n
-        ``'revolute'`` or ``'prismatic'`` per joint.
+        ``'revolute'`` or ``'prismatic'`` per joint (or :func:`revolute_mask`'s boolean mask).
+
+    ``q`` may have leading axes, ``(..., n)``: several configurations at once.
     """
     q = np.asarray(q, dtype=float)
-    revolute = np.asarray([k == REVOLUTE for k in kinds])
+    revolute = revolute_mask(kinds)
     s = np.where(revolute, np.sin(q), q)
     c = np.where(revolute, 1.0 - np.cos(q), 0.0)
     return s, c
+
+
+def revolute_mask(kinds) -> np.ndarray:
+    """``True`` per revolute joint, shape (n,): ``kinds`` as strings, or already such a mask (returned as it is;
+    a model keeps its mask so that every evaluation does not compare the strings again)."""
+    kinds = np.asarray(kinds)
+    return kinds if kinds.dtype == bool else kinds == REVOLUTE
 
 
 def joint_exp(generators, q, kinds, generators_sq=None) -> np.ndarray:
@@ -90,19 +102,21 @@ def joint_exp(generators, q, kinds, generators_sq=None) -> np.ndarray:
     Parameters
     ----------
     generators : ndarray, shape (n, 4, 4)
-    q : array_like, shape (n,)
+    q : array_like, shape (n,) or (..., n)
+        Several configurations at once over leading axes.
     kinds : sequence of str, length n
+        Or :func:`revolute_mask`'s mask.
     generators_sq : ndarray, shape (n, 4, 4), optional
         Precomputed ``G_k @ G_k`` (saves a batched product per call).
 
     Returns
     -------
-    ndarray, shape (n, 4, 4)
+    ndarray, shape (n, 4, 4) or (..., n, 4, 4)
     """
     G = np.asarray(generators, dtype=float)
     G2 = G @ G if generators_sq is None else generators_sq
     s, c = exp_coefficients(q, kinds)
-    return np.eye(4) + s[:, None, None] * G + c[:, None, None] * G2
+    return _EYE4 + s[..., None, None] * G + c[..., None, None] * G2
 
 
 def prot_exp(G: np.ndarray, theta, *, check: bool = True) -> np.ndarray:

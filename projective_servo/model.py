@@ -40,11 +40,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .chain import element_displacements, image_jacobian
+from .chain import element_displacements, images_and_jacobian, tip_displacement
 from .errors import InputError, ModelFileError
 from .files import check_document, load_text, parse_yaml, write_atomic
-from .joints import JOINT_TYPES, check_generator
-from .projection import MarkerIndex, project
+from .joints import JOINT_TYPES, check_generator, revolute_mask
+from .projection import MarkerIndex, pixels, project
 
 __all__ = ['FORMAT', 'JointSpec', 'ProjectiveModel']
 
@@ -177,6 +177,10 @@ class ProjectiveModel:
         self.marker_ids = ids.astype(int)
         self.quality = dict(self.quality or {})
         self._generators_sq = self.generators @ self.generators
+        self._revolute = revolute_mask(self.kinds)
+        self._known = np.isfinite(self.points).all(axis=1)
+        self._cameras = np.concatenate([self.P_left, self.P_right])          # (6, 4)
+        self._last: tuple = (None, None, None)  # (q and rows, images, J) of the last Jacobian evaluated
         self._index = MarkerIndex(self.marker_ids, 'the model')
 
     # -- properties -------------------------------------------------------------------------
@@ -195,13 +199,19 @@ class ProjectiveModel:
     @property
     def known(self) -> np.ndarray:
         """Boolean mask (N,) of markers with a reconstructed point."""
-        return np.isfinite(self.points).all(axis=1)
+        return self._known.copy()
 
     # -- evaluation -------------------------------------------------------------------------
-    def _dq(self, q) -> np.ndarray:
-        q = np.asarray(q, dtype=float).reshape(-1)
-        if q.shape != (self.n_joints,):
-            raise InputError(f'q must have {self.n_joints} values ({self.joint_names}), got {q.shape[0]}')
+    # check=False (the fast path of the model law, which checks its inputs once per frame): ``q`` must be
+    # a finite float array of the model's joints, ``markers`` known ids; nothing is checked.
+    def _dq(self, q, check: bool = True, batch: bool = False) -> np.ndarray:
+        if not check:
+            return q - self.zero_reference
+        q = np.asarray(q, dtype=float)
+        if not (batch and q.ndim == 2):
+            q = q.reshape(-1)
+        if q.shape[-1:] != (self.n_joints,):
+            raise InputError(f'q must have {self.n_joints} values ({self.joint_names}), got {q.shape[-1]}')
         if not np.isfinite(q).all():
             raise InputError(f'q contains NaN or inf: {q}')
         return q - self.zero_reference
@@ -216,26 +226,59 @@ class ProjectiveModel:
 
     def points_at(self, q, markers=None) -> np.ndarray:
         """Projective marker points ``M(q)``, shape (len(markers), 4); NaN rows for unknown points."""
-        return self.points[self.indices(markers)] @ self.element_displacements(q)[-1].T
+        H = tip_displacement(self.generators, self._revolute, self._dq(q), self._generators_sq, check=False)
+        return self.points[self.indices(markers)] @ H.T
 
     def predict(self, q, markers=None):
         """Predicted pixels ``(left, right)``, each (N, 2), NaN for unknown points (eqs. 34, 3)."""
         M = self.points_at(q, markers)
         return project(self.P_left, M), project(self.P_right, M)
 
-    def image_jacobian(self, q, markers=None) -> np.ndarray:
+    def predict_stack(self, q, markers=None, *, check: bool = True) -> np.ndarray:
+        """Predicted pixels stacked per marker as (u_l, v_l, u_r, v_r) (the order of
+        :func:`~.projection.stack_views`), shape (4 * len(markers),); for ``q`` of shape (T, n), T
+        configurations at once (one batched product of exponentials), shape (T, 4 * len(markers)). NaN for
+        unknown points (eqs. 34, 3). The images of the last point whose Jacobian was evaluated are kept (a
+        servo asks for J(q), then for m(q)): asked again, they are a copy of those."""
+        dq = self._dq(q, check, batch=True)
+        idx = self.indices(markers)
+        if dq.ndim == 1:
+            key, last = (dq.tobytes(), idx.tobytes()), self._last
+            if key == last[0]:
+                return last[1].copy()
+        H = tip_displacement(self.generators, self._revolute, dq, self._generators_sq, check=False)
+        M = self.points[idx] @ np.swapaxes(H, -1, -2)                       # (..., k, 4)
+        m = (M @ self._cameras.T).reshape(M.shape[:-1] + (2, 3))            # per marker, per camera: P M
+        return pixels(m).reshape(M.shape[:-2] + (-1,))                      # per marker (u_l, v_l, u_r, v_r)
+
+    def image_jacobian(self, q, markers=None, *, check: bool = True) -> np.ndarray:
         """Stereo image Jacobian (eq. 46) at ``q``, shape (4 * len(markers), n).
 
         Rows per marker (u_left, v_left, u_right, v_right). ``markers`` are marker ids; an id
         whose point was never reconstructed raises InputError when named explicitly, and gives
         NaN rows when ``markers`` is None.
         """
+        return self.predict_and_jacobian(q, markers, check=check)[1]
+
+    def predict_and_jacobian(self, q, markers=None, *, check: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict_stack` and :meth:`image_jacobian` at ``q`` (n,) from one product of exponentials."""
+        idx = self._rows(markers, check)
+        dq = self._dq(q, check)
+        key, last = (dq.tobytes(), idx.tobytes()), self._last
+        if key == last[0]:
+            return last[1].copy(), last[2].copy()
+        s, J = images_and_jacobian(self.P_left, self.P_right, self.generators, self._revolute, dq,
+                                   self.points[idx], self._generators_sq, check=False)
+        self._last = (key, s, J)
+        return s.copy(), J.copy()
+
+    def _rows(self, markers, check: bool) -> np.ndarray:
+        """Rows of ``markers``; with ``check``, InputError for a named marker without a reconstructed point."""
         idx = self.indices(markers)
-        if markers is not None and not self.known[idx].all():
-            bad = self.marker_ids[idx][~self.known[idx]].tolist()
+        if check and markers is not None and not self._known[idx].all():
+            bad = self.marker_ids[idx][~self._known[idx]].tolist()
             raise InputError(f'marker ids {bad} have no reconstructed point in the model')
-        return image_jacobian(self.P_left, self.P_right, self.generators, self.kinds, self._dq(q),
-                              self.points[idx], self._generators_sq)
+        return idx
 
     # -- files ------------------------------------------------------------------------------
     def to_dict(self) -> dict:

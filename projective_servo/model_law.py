@@ -99,12 +99,21 @@ def _null_space(J, rank: int) -> np.ndarray:
 
 
 class _Options(NamedTuple):
-    iterations: int
-    max_step: float
-    max_delta: float
-    singular_threshold: float
-    max_damping: float
-    rank: int | None
+    """The settings of :func:`model_step` (its defaults are these)."""
+
+    singular_threshold: float = 0.002
+    max_damping: float = 0.005
+    rank: int | None = None
+    iterations: int = 30
+    max_step: float = 0.5
+    max_delta: float = math.pi
+    rtol: float = 1e-3
+    atol_px: float = 0.01
+    max_residual_px: float = 5.0
+    stages: int = 5
+
+
+_DEFAULTS = _Options()
 
 
 def _unseen(r_new, r, tolerance: float) -> bool:
@@ -117,18 +126,59 @@ def _unseen(r_new, r, tolerance: float) -> bool:
 NULL_TOLERANCE = 1e-4
 
 
-def _gauss_newton(model, q, base, d, x, markers, tolerance: float, o: _Options, rest=None) -> ModelStep:
+class _Images:
+    """The model's stacked images ``m(q + x)`` on the markers in use and its image Jacobian there (eqs. 34, 3, 46),
+    for the many evaluations of one frame near one ``q``. Through the model's fast path when it has one
+    (:class:`~projective_servo.model.ProjectiveModel`: inputs checked once, by :func:`_prepare`; one product
+    of exponentials gives an iterate's images and Jacobian, one batched product the images along a path),
+    else its ``predict`` and ``image_jacobian``."""
+
+    def __init__(self, model, q, markers):
+        self.model, self.q, self.markers = model, q, markers
+        self.fast = callable(getattr(model, 'predict_and_jacobian', None))
+        self._x = self._J = None
+
+    def base(self) -> np.ndarray:
+        """``m(q)``, the inputs checked."""
+        if self.fast:
+            return self.model.predict_stack(self.q, self.markers)
+        return stack_views(*self.model.predict(self.q, self.markers))
+
+    def at(self, x) -> np.ndarray:
+        """``m(q + x)`` (4k,); the fast path keeps the Jacobian there for :meth:`jacobian`."""
+        if not self.fast:
+            return stack_views(*self.model.predict(self.q + x, self.markers))
+        s, self._J = self.model.predict_and_jacobian(self.q + x, self.markers, check=False)
+        self._x = x
+        return s
+
+    def jacobian(self, x) -> np.ndarray:
+        """The image Jacobian (4k, n) at ``q + x``."""
+        if x is self._x:
+            return self._J
+        if self.fast:
+            return self.model.image_jacobian(self.q + x, self.markers, check=False)
+        return self.model.image_jacobian(self.q + x, self.markers)
+
+    def along(self, X) -> np.ndarray:
+        """``m(q + x)`` for each row of ``X`` (T, n): (T, 4k)."""
+        if self.fast:
+            return self.model.predict_stack(self.q + X, self.markers, check=False)
+        return np.array([stack_views(*self.model.predict(self.q + x, self.markers)) for x in X])
+
+
+def _gauss_newton(images: _Images, base, d, x, tolerance: float, o: _Options, rest=None) -> ModelStep:
     """Damped Gauss-Newton on ``m(q + x) - base = d`` from ``x``; ``converged`` = stationary (any residual).
     ``rest`` (n,): a redundant arm's null-space part of each increment draws ``x`` toward it (else minimum norm)."""
     def residual(step):
-        return stack_views(*model.predict(q + step, markers)) - base - d
+        return images.at(step) - base - d
 
     r = residual(x)
     if not np.isfinite(r).all() or r @ r > d @ d:          # a warm start worse than none is none
-        x, r = np.zeros_like(q), -d
+        x, r = np.zeros_like(x), -d
     for k in range(o.iterations):
         rms = float(np.sqrt(np.mean(r ** 2)))
-        J = model.image_jacobian(q + x, markers)
+        J = images.jacobian(x)              # the last residual's, on the fast path
         if not np.isfinite(J).all():
             return ModelStep(x, False, rms, k, 'the image Jacobian is not finite on the way')
         step = -damped_solve(J, r, o.singular_threshold, o.max_damping, o.rank)[0]    # row-space increment
@@ -140,14 +190,15 @@ def _gauss_newton(model, q, base, d, x, markers, tolerance: float, o: _Options, 
         if peak > o.max_step:
             step = step * (o.max_step / peak)
         for _ in range(8):              # backtracking: never a step that increases the residual
-            r_new = residual(x + step)
+            trial = x + step
+            r_new = residual(trial)
             better = r_new @ r_new < r @ r or rest is not None and _unseen(r_new, r, tolerance)
             if np.isfinite(r_new).all() and better:
                 break
             step = step / 2
         else:
             return ModelStep(x, False, rms, k, f'no step decreases the residual ({rms:.3g} px RMS)')
-        x, r = x + step, r_new
+        x, r = trial, r_new
         if np.abs(x).max() > o.max_delta:
             return ModelStep(x, False, float(np.sqrt(np.mean(r ** 2))), k + 1,
                              f'the step leaves the box of {o.max_delta:g} rad or m per joint')
@@ -155,9 +206,36 @@ def _gauss_newton(model, q, base, d, x, markers, tolerance: float, o: _Options, 
                      f'not converged in {o.iterations} Gauss-Newton iterations')
 
 
-def model_step(model, q, target_shift, markers, delta0=None, iterations: int = 30, max_step: float = 0.5,
-               max_delta: float = math.pi, rtol: float = 1e-3, atol_px: float = 0.01, max_residual_px: float = 5.0,
-               stages: int = 5, singular_threshold: float = 0.002, max_damping: float = 0.005,
+class _Problem(NamedTuple):
+    """One frame's checked inputs: ``m(q + x) - m(q) = d`` from the warm start ``x``."""
+
+    images: _Images
+    base: np.ndarray     #: m(q) (4k,)
+    d: np.ndarray        #: the image shift to reach (4k,)
+    x: np.ndarray        #: the warm start (n,)
+
+
+def _prepare(model, q, target_shift, markers, delta0) -> _Problem | ModelStep:
+    """The inputs checked (InputError) and ``m(q)``; a :class:`ModelStep` that did not converge where no solve
+    can start."""
+    q, d, x = _check_inputs(q, target_shift, delta0)
+    if np.abs(d).max() > MAX_SHIFT_PX:
+        return ModelStep(np.zeros_like(q), False, math.nan, 0, f'the image error is beyond any image (max '
+                                                              f'|s* - s| {np.abs(d).max():.3g} px)')
+    images = _Images(model, q, list(markers))
+    base = images.base()
+    if base.shape != d.shape:
+        raise InputError(f'model law: s* - s has {d.size} rows, {len(images.markers)} markers give {base.size}')
+    if not np.isfinite(base).all():
+        return ModelStep(np.zeros_like(q), False, math.nan, 0, 'the model predicts no finite images at q')
+    return _Problem(images, base, d, x)
+
+
+def model_step(model, q, target_shift, markers, delta0=None, iterations: int = _DEFAULTS.iterations,
+               max_step: float = _DEFAULTS.max_step, max_delta: float = _DEFAULTS.max_delta,
+               rtol: float = _DEFAULTS.rtol, atol_px: float = _DEFAULTS.atol_px,
+               max_residual_px: float = _DEFAULTS.max_residual_px, stages: int = _DEFAULTS.stages,
+               singular_threshold: float = _DEFAULTS.singular_threshold, max_damping: float = _DEFAULTS.max_damping,
                rank: int | None = None, rest=None) -> ModelStep:
     """The joint step ``Delta`` with ``m(q + Delta) - m(q) = target_shift`` (the model law), by damped
     Gauss-Newton: in the least-squares sense, since measured images carry noise.
@@ -204,45 +282,45 @@ def model_step(model, q, target_shift, markers, delta0=None, iterations: int = 3
         ``(delta, converged, residual_px, iterations, detail)``; ``iterations`` over all stages.
         InputError for NaN/inf or empty input.
     """
-    q, d, x = _check_inputs(q, target_shift, delta0)
-    if np.abs(d).max() > MAX_SHIFT_PX:
-        return ModelStep(np.zeros_like(q), False, math.nan, 0, f'the image error is beyond any image (max '
-                                                              f'|s* - s| {np.abs(d).max():.3g} px)')
-    markers = list(markers)
-    base = stack_views(*model.predict(q, markers))
-    if base.shape != d.shape:
-        raise InputError(f'model law: s* - s has {d.size} rows, {len(markers)} markers give {base.size}')
-    if not np.isfinite(base).all():
-        return ModelStep(np.zeros_like(q), False, math.nan, 0, 'the model predicts no finite images at q')
-    o = _Options(int(iterations), max_step, max_delta, singular_threshold, max_damping, rank)
+    problem = _prepare(model, q, target_shift, markers, delta0)
+    if isinstance(problem, ModelStep):
+        return problem
+    return _solve(problem, _Options(singular_threshold, max_damping, rank, int(iterations), max_step, max_delta,
+                                    rtol, atol_px, max_residual_px, stages), rest)
+
+
+def _solve(problem: _Problem, o: _Options, rest) -> ModelStep:
+    """:func:`model_step` on checked inputs."""
+    images, base, d, x = problem
+    q, rank = images.q, o.rank
     redundant = rank is not None and rank < q.size
     x_rest = None
     if redundant and rest is not None:
         x_rest = np.asarray(rest, dtype=float).reshape(-1)
         x_rest = x_rest - q if x_rest.shape == q.shape and np.isfinite(x_rest).all() else None   # else no rest
     if x.any() and rank is not None and redundant and x_rest is None:   # minimum norm: no warm start along the
-        x = _row_space(model.image_jacobian(q, markers), rank) @ x       # null space
+        x = _row_space(images.model.image_jacobian(q, images.markers), rank) @ x       # null space
 
     def tolerance(shift):
-        return atol_px + rtol * float(np.sqrt(np.mean(shift ** 2)))
+        return o.atol_px + o.rtol * float(np.sqrt(np.mean(shift ** 2)))
 
-    best = _gauss_newton(model, q, base, d, x, markers, tolerance(d), o, x_rest)
+    best = _gauss_newton(images, base, d, x, tolerance(d), o, x_rest)
     used = best.iterations
-    if not (best.converged and best.residual_px <= max_residual_px) and stages > 1:
+    if not (best.converged and best.residual_px <= o.max_residual_px) and o.stages > 1:
         y = np.zeros_like(q)
-        for a in np.arange(1, stages + 1) / stages:          # continuation along the straight image line
-            stage = _gauss_newton(model, q, base, a * d, y, markers, tolerance(a * d), o, x_rest)
+        for a in np.arange(1, o.stages + 1) / o.stages:          # continuation along the straight image line
+            stage = _gauss_newton(images, base, a * d, y, tolerance(a * d), o, x_rest)
             used += stage.iterations
-            if not np.isfinite(stage.delta).all() or np.abs(stage.delta).max() > max_delta:
+            if not np.isfinite(stage.delta).all() or np.abs(stage.delta).max() > o.max_delta:
                 break
             y = stage.delta
         else:
             if stage.converged and (not best.converged or stage.residual_px < best.residual_px):
                 best = stage
-    if best.converged and best.residual_px > max_residual_px:
+    if best.converged and best.residual_px > o.max_residual_px:
         return best._replace(converged=False, iterations=used,
                              detail=f'the goal images fit no configuration of the model near q '
-                                    f'({best.residual_px:.3g} px RMS > {max_residual_px:g} px)')
+                                    f'({best.residual_px:.3g} px RMS > {o.max_residual_px:g} px)')
     return best._replace(iterations=used)
 
 
@@ -250,14 +328,12 @@ def model_step(model, q, target_shift, markers, delta0=None, iterations: int = 3
 RISE_SAMPLES = (0.125, 0.25, 0.375, 0.5, 0.75)
 
 
-def _rise_px(model, q, markers, error, delta) -> float:
+def _rise_px(images: _Images, base, error, delta) -> float:
     """How far the RMS image error would rise above its value now along the straight joint path ``q + t delta``,
     as the model predicts it (px; ``e + m(q + t delta) - m(q)`` at :data:`RISE_SAMPLES`; <= 0: it never does)."""
-    at = stack_views(*model.predict(q, markers))
     now = float(np.sqrt(np.mean(error ** 2)))
-    path = [float(np.sqrt(np.mean((error + stack_views(*model.predict(q + t * delta, markers)) - at) ** 2)))
-            for t in RISE_SAMPLES]
-    return max(path) - now if all(np.isfinite(path)) else math.inf
+    path = np.sqrt(np.mean((error + images.along(np.multiply.outer(RISE_SAMPLES, delta)) - base) ** 2, axis=1))
+    return float(path.max()) - now if np.isfinite(path).all() else math.inf
 
 
 def model_law(model, q, error, markers, J, gain: float, velocity_limits=None, rank: int | None = None,
@@ -301,19 +377,22 @@ def model_law(model, q, error, markers, J, gain: float, velocity_limits=None, ra
     if not np.isfinite(gain) or gain <= 0:
         raise InputError(f'gain must be positive, got {gain}')
     error = np.asarray(error, dtype=float).reshape(-1)
-    step = model_step(model, q, -error, markers, delta0, singular_threshold=singular_threshold,
-                      max_damping=max_damping, rank=rank, rest=rest)
+    problem = _prepare(model, q, -error, markers, delta0)
+    if isinstance(problem, ModelStep):
+        return servo_law(J, error, gain, singular_threshold, max_damping, velocity_limits, rank, null_motion), problem
+    o, q = _Options(singular_threshold, max_damping, rank), problem.images.q
+    step = _solve(problem, o, rest)
     aim, horizon = step.delta, 1.0
     while step.converged and max_rise_px is not None and \
-            _rise_px(model, q, markers, error, aim * horizon) > max_rise_px:
+            _rise_px(problem.images, problem.base, error, aim * horizon) > max_rise_px:
         horizon /= 2
         if horizon < MIN_HORIZON:
             step = step._replace(converged=False, detail=f'every straight joint path to the images of the way to the '
                                                          f'goal down to {MIN_HORIZON:g} of it first raises the error')
             break
-        near = model_step(model, q, -horizon * error, markers, horizon * step.delta, stages=1,
-                          max_residual_px=math.inf, singular_threshold=singular_threshold, max_damping=max_damping,
-                          rank=rank, rest=None if rest is None else q + horizon * (rest - q))
+        near = _solve(problem._replace(d=-horizon * error, x=horizon * step.delta),     # model_step's checks done
+                      o._replace(max_residual_px=math.inf, stages=1),
+                      None if rest is None else q + horizon * (rest - q))
         if not near.converged:
             step = step._replace(converged=False, detail=f'at {horizon:g} of the way: {near.detail}')
             break

@@ -28,6 +28,7 @@ __all__ = [
     'dehomogenize',
     'homogeneous',
     'perspective_jacobian',
+    'pixels',
     'project',
     'reprojection_residuals',
     'similarity_conditioner',
@@ -161,7 +162,17 @@ def project(P, M, *, check: bool = True) -> np.ndarray:
         M = np.asarray(M, dtype=float)
         if M.ndim < 1 or M.shape[-1] not in (3, 4):
             raise InputError(f'points must have shape (..., 4) or (..., 3), got {M.shape}')
-    m = M @ P.T if M.shape[-1] == 4 else M @ P[:, :3].T + P[:, 3]
+    return pixels(M @ P.T if M.shape[-1] == 4 else M @ P[:, :3].T + P[:, 3])
+
+
+def pixels(m: np.ndarray) -> np.ndarray:
+    """Pixels ``(m_1 / m_3, m_2 / m_3)`` (..., 2) of image points ``m = P M`` (..., 3), the last step of
+    :func:`project` (eq. 3); NaN where not finite (a point on the camera's principal plane, ``m_3 = 0``).
+
+    >>> pixels(np.array([[2.0, 4.0, 2.0], [1.0, 1.0, 0.0]]))
+    array([[ 1.,  2.],
+           [nan, nan]])
+    """
     with np.errstate(divide='ignore', invalid='ignore'):
         s = m[..., :2] / m[..., 2:3]
     s[~np.isfinite(s).all(axis=-1)] = np.nan
@@ -193,14 +204,16 @@ def perspective_jacobian(m: np.ndarray):
 
 
 def stack_views(left: np.ndarray, right: np.ndarray) -> np.ndarray:
-    """(N, 2) left and right pixels -> (4N,) ordered per point as (u_l, v_l, u_r, v_r) (eq. 46).
+    """(N, 2) left and right pixels -> (4N,) ordered per point as (u_l, v_l, u_r, v_r) (eq. 46); over any
+    leading axes, (..., N, 2) -> (..., 4N).
 
     Examples
     --------
     >>> stack_views(np.array([[1., 2.], [5., 6.]]), np.array([[3., 4.], [7., 8.]]))
     array([1., 2., 3., 4., 5., 6., 7., 8.])
     """
-    return np.hstack([left, right]).reshape(-1)
+    left = np.asarray(left)
+    return np.concatenate([left, right], axis=-1).reshape(left.shape[:-2] + (-1,))
 
 
 def stack_rows(positions) -> np.ndarray:
@@ -231,15 +244,23 @@ class MarkerIndex:
         self.ids = np.asarray(ids, dtype=int).reshape(-1)
         self.owner = owner
         self._position = {int(m): k for k, m in enumerate(self.ids)}
+        self._last: tuple = (None, None)      # the last query and its answer: a servo asks for the same ids often
 
     def __call__(self, markers=None) -> np.ndarray:
-        """Positions (k,) of the ids ``markers`` (None: all, in order); InputError naming an unknown id."""
+        """Positions (k,) of the ids ``markers`` (None: all, in order); InputError naming an unknown id.
+        The array returned is read-only (it may be the answer to the last query, kept)."""
         if markers is None:
             return np.arange(len(self.ids))
+        key, last = tuple(markers), self._last
+        if key == last[0]:
+            return last[1]
         try:
-            return np.array([self._position[int(m)] for m in markers], dtype=int)
+            rows = np.array([self._position[int(m)] for m in key], dtype=int)
         except KeyError as exc:
             raise InputError(f'marker id {exc.args[0]} is not in {self.owner} (ids {self.ids.tolist()})') from None
+        rows.flags.writeable = False
+        self._last = (key, rows)
+        return rows
 
 
 def reprojection_residuals(P_left, P_right, M, x_left, x_right) -> np.ndarray:

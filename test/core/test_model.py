@@ -118,3 +118,29 @@ def test_failed_save_keeps_previous_file(tmp_path, scene, monkeypatch):
         model.save(path)
     assert path.read_text() == before
     assert list(tmp_path.iterdir()) == [path]
+
+
+def test_the_fast_paths_give_the_numbers_of_predict_and_image_jacobian_bit_for_bit(scene):
+    """predict_stack (one q, or T at once), predict_and_jacobian and check=False: exactly predict's and
+    image_jacobian's numbers; the images kept from the last Jacobian are returned as copies."""
+    model, _, q0 = scene
+    rng = np.random.default_rng(3)
+    Q = q0 + rng.uniform(-1.0, 1.0, (6, 6))
+    markers = [5, 0, 3]
+    stacks = np.array([np.hstack(model.predict(q, markers)).reshape(-1) for q in Q])
+    np.testing.assert_array_equal(model.predict_stack(Q, markers), stacks)
+    np.testing.assert_array_equal(model.predict_stack(Q, markers, check=False), stacks)
+    for q, stack in zip(Q, stacks):
+        J = model.image_jacobian(q, markers)
+        np.testing.assert_array_equal(model.predict_stack(q, markers), stack)       # kept from J's evaluation
+        s, J2 = model.predict_and_jacobian(q, markers, check=False)
+        np.testing.assert_array_equal(s, stack)
+        np.testing.assert_array_equal(J2, J)
+        s[:] = 0.0
+        J2[:] = 0.0
+        np.testing.assert_array_equal(model.predict_stack(q, markers), stack)       # a copy was handed out
+        np.testing.assert_array_equal(model.image_jacobian(q, markers), J)
+    with pytest.raises(InputError, match='6 values'):
+        model.predict_stack(Q[:, :5])
+    with pytest.raises(InputError, match='NaN or inf'):
+        model.predict_stack(np.full(6, np.nan))

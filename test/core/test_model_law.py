@@ -9,6 +9,7 @@ from projective_servo.model_law import model_law, model_step
 from projective_servo.projection import stack_views
 from projective_servo.servo import ModelMismatchError, ServoConfig, ServoConfigError, ServoController, ServoState
 from sim_bridge.testing.servo_plant import JOINTS, Q_GOAL, Q_START, frame, plant_model
+from sim_bridge.testing.synthetic import projective_scene
 
 
 @pytest.fixture(scope='module')
@@ -123,6 +124,52 @@ def test_a_redundant_arm_takes_the_step_nearest_the_rest(model):
     J = arm.image_jacobian(q0, ids)
     law, step = model_law(arm, q0, -d, ids, J, 2.0, rank=6, null_motion=np.ones(7), rest=rest)
     np.testing.assert_allclose(law.qdot, 2.0 * step.delta)
+
+
+class PredictOnly:
+    """A model seen only through ``predict`` and ``image_jacobian``: the law takes its general path (one
+    evaluation per call), not the fast path of :class:`ProjectiveModel`."""
+
+    def __init__(self, model):
+        self.model = model
+
+    def predict(self, q, markers=None):
+        return self.model.predict(q, markers)
+
+    def image_jacobian(self, q, markers=None):
+        return self.model.image_jacobian(q, markers)
+
+
+def test_the_fast_path_gives_the_law_of_predict_and_image_jacobian_bit_for_bit(model):
+    """Along servo runs from random starts (warm-started, with noise, the horizon search on: some frames take a
+    shorter horizon, some fall back to eq. 47), the law on the model's fast path commands exactly what it commands
+    from predict and image_jacobian alone; on a 6-joint PUMA-like arm and a redundant arm, with and without rest."""
+    P_l, P_r, G, M0, _ = projective_scene(np.random.default_rng(0))
+    puma = ProjectiveModel(joints=[{'name': f'j{k}', 'type': 'revolute'} for k in range(6)],
+                           zero_reference=np.zeros(6), P_left=P_l, P_right=P_r, generators=G, points=M0)
+    horizons = fallbacks = 0
+    for arm, rank, rest in ((puma, None, False), (redundant(model), 6, True), (redundant(model), 6, False)):
+        rng = np.random.default_rng(5)
+        n, ids = arm.n_joints, list(arm.marker_ids)
+        for _run in range(6):
+            q_goal = rng.uniform(-0.3, 0.3, n)
+            goal, q, target = images(arm, q_goal, ids), q_goal + rng.uniform(-1.5, 1.5, n), None
+            q_rest = q_goal + rng.normal(scale=0.1, size=n) if rest else None
+            for _frame in range(25):
+                error = images(arm, q, ids) - goal + rng.normal(scale=0.5, size=4 * len(ids))
+                J = arm.image_jacobian(q, ids)
+                args = (q, error, ids, J, 4.0, np.ones(n), rank, None, None if target is None else target - q,
+                        0.002, 0.005, q_rest, 2.0)
+                fast, step = model_law(arm, *args)
+                general, reference = model_law(PredictOnly(arm), *args)
+                np.testing.assert_array_equal(fast.qdot, general.qdot)
+                np.testing.assert_array_equal(fast.sigma, general.sigma)
+                np.testing.assert_array_equal(step.delta, reference.delta)
+                assert step[1:] == reference[1:]
+                horizons += step.horizon < 1
+                fallbacks += not step.converged
+                target, q = q + step.delta, q + fast.qdot / 20
+    assert horizons > 0 and fallbacks > 0             # both branches were compared
 
 
 class Bent:
