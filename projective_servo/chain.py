@@ -159,16 +159,9 @@ def image_jacobian(P_left, P_right, generators, kinds, q, M0, generators_sq=None
     Parameters
     ----------
     P_left, P_right : ndarray, shape (3, 4)
-    generators : ndarray, shape (n, 4, 4)
-    kinds : sequence of str
-    q : array_like, shape (n,)
-        Displacements from the zero reference.
-    M0 : ndarray, shape (N, 4)
-        Zero-reference points.
-    generators_sq : ndarray, shape (n, 4, 4), optional
-        Precomputed squares of the generators.
-    check : bool
-        Validate the inputs (``False``: the fast path for known-good arrays).
+    generators, kinds, q, M0, generators_sq, check
+        The chain, its joint values (displacements from the zero reference) and the zero-reference
+        points, as for :func:`point_jacobian`.
 
     Returns
     -------

@@ -80,6 +80,8 @@ from .scene import load_scene
 from .sensors import LEFT, RIGHT, SensorSchedule, SensorTiming
 from .world import StereoArmWorld
 
+# the imports above are alike in shape to projective_servo/nodes/calibrator_node.py's (`duplicates` pairs them):
+# nothing repeated
 __all__ = ['CONFIG_OVERRIDES', 'NODE_NAME', 'SETTINGS', 'SimSettings',
            'StereoArmSimNode', 'main']
 

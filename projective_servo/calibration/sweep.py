@@ -257,7 +257,7 @@ class SweepAcquisition(MeasuredViews):
             frames = [StereoFeatures(0.0, rest.ids, left, right).select(self.ids)]
             left, right = frames[0].left, frames[0].right
         if self._reference is None:
-            self._reference = self._in_view(left, right)
+            self._reference = in_view(left, right, self.image_size, self.margin_px)
             self._reference_px = (left, right)
         self.views.append((q, left, right))
         self.view_stamps.append(rest.view_stamps[0])
@@ -280,9 +280,6 @@ class SweepAcquisition(MeasuredViews):
             q = self._history.at(stamp)
             if q is not None:
                 self._sweep_frame(q, features, stamp, now)
-
-    def _in_view(self, left, right) -> np.ndarray:
-        return in_view(left, right, self.image_size, self.margin_px)
 
     def _leaving(self, lost) -> bool:
         """Whether a marker lost in this frame was last seen near an image border (or, without the size, any)."""
@@ -310,7 +307,7 @@ class SweepAcquisition(MeasuredViews):
         reference = self._reference
         assert reference is not None        # frames of a sweep are taken only after the first rest
         found = np.isfinite(f.left).all(axis=1) & np.isfinite(f.right).all(axis=1)
-        seen = self._in_view(f.left, f.right)
+        seen = in_view(f.left, f.right, self.image_size, self.margin_px)
         at_border = np.flatnonzero(reference & found & ~seen)
         lost = np.flatnonzero(reference & ~found)
         few = int(seen.sum()) < min(self.min_markers, int(reference.sum()))

@@ -138,9 +138,6 @@ class TrialPlan:
     def poses(self) -> np.ndarray:
         return np.array([self.pose(t) for t in self.tags])
 
-    def _in_view(self, left, right) -> np.ndarray:
-        return in_view(left, right, self.image_size, self.margin_px)
-
     def _leaving(self, markers, key, f) -> np.ndarray:
         """Of the lost ``markers``, those whose extrapolated position nears the border (or all, no size)."""
         if self.image_size is None or self._reference_px is None:
@@ -165,7 +162,7 @@ class TrialPlan:
         """Judge the view measured at pose ``index``; revises the poses after it. (kept, reason)."""
         left, right = np.asarray(left, dtype=float), np.asarray(right, dtype=float)
         tag = self.tags[index]
-        seen = self._in_view(left, right)
+        seen = in_view(left, right, self.image_size, self.margin_px)
         if tag is None:
             if self._reference is None:
                 self._reference = seen

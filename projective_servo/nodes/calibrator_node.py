@@ -74,6 +74,7 @@ from .graph import listened_to
 from .parameters import NodeParameters
 from .running import run_node
 
+# the imports above are alike in shape to sim_bridge/sim_node.py's (`duplicates` pairs them): nothing repeated
 __all__ = ['CONFIG_OVERRIDES', 'NODE_NAME', 'SETTINGS', 'CalibratorNode',
            'CalibratorSettings', 'main']
 

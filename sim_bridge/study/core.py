@@ -173,6 +173,8 @@ class StudySettings:
         toward them (``null_space_gain``); eq. (47) itself does not use them.
     """
 
+    # a plain record of settings, alike in shape to projective_servo.tracking's TrackerConfig (`duplicates`
+    # pairs their field lists), nothing repeated
     zero_task: str | None = None
     goal_frames: int = 10
     gain: float = 4.0
