@@ -179,6 +179,34 @@ def _runs(folder: Path) -> list:
     return runs
 
 
+#: What names a run: the same key in two studies is the same run.
+RUN_KEY = ('scene', 'noise', 'task', 'task_family', 'sigma', 'markers', 'seed', 'method')
+
+
+def run_key(record: dict) -> tuple:
+    return tuple(record[k] for k in RUN_KEY)
+
+
+def compare_records(first: list, second: list) -> tuple[int, list, int]:
+    """(runs bit-identical, keys of the runs whose records differ, runs of either without a run of that key in the
+    other): the runs matched by :data:`RUN_KEY`, not by their position."""
+    a = {run_key(r): json.dumps(r, sort_keys=True) for r in first}
+    b = {run_key(r): json.dumps(r, sort_keys=True) for r in second}
+    if len(a) != len(first) or len(b) != len(second):
+        raise ValueError('two runs of one study share a key: RUN_KEY does not name a run')
+    differ = [k for k in a if k in b and a[k] != b[k]]
+    return sum(a[k] == b.get(k) for k in a), differ, len(a.keys() ^ b.keys())
+
+
+def differ_groups(keys) -> list:
+    """[(scene, method, sigma, seed), count] of differing runs, most first."""
+    groups: dict = {}
+    for k in keys:
+        g = (k[0], k[7], k[4], k[6])
+        groups[g] = groups.get(g, 0) + 1
+    return sorted(groups.items(), key=lambda kv: (-kv[1], str(kv[0])))
+
+
 _TIMED = ('import subprocess, sys, time; t = time.perf_counter(); r = subprocess.run(sys.argv[1:]); '
           'print("wall", time.perf_counter() - t, flush=True); sys.exit(r.returncode)')
 
@@ -210,12 +238,17 @@ def default_part(args) -> str:
     text = f'### The default study, and `--jobs`\n\n{what}, each run timed {lock}.\n\n' + '\n'.join(lines) + '\n'
     if len(records) >= 2:
         one, many = min(records), max(records)
-        same = sum(json.dumps(x, sort_keys=True) == json.dumps(y, sort_keys=True)
-                   for x, y in zip(records[one], records[many]))
-        text += (f'\nSpeed-up of `--jobs {many}` over `--jobs {one}`: {times[one] / times[many]:.2f}x. Records: '
-                 f'{same} of {len(records[one])} runs bit-identical'
+        same, differ, missing = compare_records(records[one], records[many])
+        for key in differ:
+            print('differs:', dict(zip(RUN_KEY, key)), file=sys.stderr)
+        text += (f'\nSpeed-up of `--jobs {many}` over `--jobs {one}`: {times[one] / times[many]:.2f}x. Records (matched '
+                 f'by scene, noise, task, sigma, markers, seed and method): {same} of {len(records[one])} runs '
+                 f'bit-identical'
                  + ('' if len(records[one]) == len(records[many]) else
                     f' ({len(records[many])} runs with --jobs {many})') + '.\n')
+        if differ or missing:
+            text += (f'\nDiffering: {len(differ)} records, {missing} without a match; by (scene, method, sigma, seed): '
+                     + ', '.join(f'{k} x{n}' for k, n in differ_groups(differ)) + '.\n')
     return text
 
 

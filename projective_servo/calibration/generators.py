@@ -30,6 +30,7 @@ from ..joints import (
     ptrans_generator,
 )
 from ..projection import dehomogenize, perspective_jacobian, project
+from .levenberg import levenberg_marquardt
 from .problem import MIN_MARKERS, CalibrationSettings
 from .reconstruction import Reconstruction
 
@@ -119,7 +120,7 @@ def _fit_joint(H0, kind, dq, M0, P_left, P_right, left, right, max_nfev):
     stalled there, at a point that depended on the last digits of the start (a change of 4e-14 in
     H0 took a joint's fit from 0.56 to 4.9 px). So ``H_J = (I + D) H0`` with D only in the
     directions that change G (:func:`_orbit_directions`, 10 numbers, the tangent of the joint's
-    conjugacy class at H0): the same minima, a full-rank problem, solved by MINPACK's 'lm'. A
+    conjugacy class at H0): the same minima, a full-rank problem, solved by Levenberg-Marquardt (:mod:`.levenberg`). A
     p-translation keeps the 16-number form and 'trf': restricted to its 6 directions, the fit did
     not reach the noise from the Jordan-frame starts of a two-prismatic chain (21.6 px, not 0.48).
     """
@@ -176,22 +177,24 @@ def _fit_joint(H0, kind, dq, M0, P_left, P_right, left, right, max_nfev):
         return Jfull[mask].reshape(-1, d + 3 * N)
 
     x0 = np.concatenate([np.zeros(d) if kind == REVOLUTE else H0.ravel(), X0.ravel()])
-    # MINPACK's 'lm' on the rank-deficient 16-number form gave results that depended on what the process's heap
-    # held before (other last digits from the same inputs): 'trf' there; on the full-rank form of a p-rotation
-    # 'lm' does not (test_study) and reaches the noise level for more joints than 'trf' (1 px, one motion each)
-    res = least_squares(fun, x0, jac=jac, method='lm' if kind == REVOLUTE else 'trf', max_nfev=max_nfev,
-                        x_scale='jac')
-    r = fun(res.x).reshape(-1, 2)
+    # a p-rotation: Moré's Levenberg-Marquardt (.levenberg; scipy's MINPACK 'lm' reached the noise level for more
+    # joints than 'trf' here, but its result depended on what the process's heap held before); a p-translation's
+    # rank-deficient 16-number form: 'trf'
+    if kind == REVOLUTE:
+        x = levenberg_marquardt(fun, x0, jac, max_nfev=max_nfev)
+    else:
+        x = least_squares(fun, x0, jac=jac, method='trf', max_nfev=max_nfev, x_scale='jac').x
+    r = fun(x).reshape(-1, 2)
     movedv = np.repeat(np.abs(dq) > 0, N * 2).reshape(V, N, 2) & mask
-    rmov = (np.stack([project(P, parts(res.x)[4], check=False) for P in Ps], axis=2) - obs)[movedv]
+    rmov = (np.stack([project(P, parts(x)[4], check=False) for P in Ps], axis=2) - obs)[movedv]
     rms = float(np.sqrt(np.mean(rmov ** 2))) if len(rmov) else float(np.sqrt(np.mean(r ** 2)))
     try:
-        G = (prot_generator if kind == REVOLUTE else ptrans_generator)(parts(res.x)[0])   # eqs. 24, 30
+        G = (prot_generator if kind == REVOLUTE else ptrans_generator)(parts(x)[0])   # eqs. 24, 30
     except (DegenerateError, InputError):
         return None, np.inf, None
     if not np.isfinite(G).all():
         return None, np.inf, None
-    return G, rms, np.c_[res.x[d:].reshape(N, 3), np.ones(N)]
+    return G, rms, np.c_[x[d:].reshape(N, 3), np.ones(N)]
 
 
 def _view_generator(M0, Mv, dqv, kind):

@@ -203,18 +203,20 @@ def test_records_do_not_depend_on_the_number_of_workers():
         assert [json.dumps(r.record()) for r in other] == [json.dumps(r.record()) for r in serial], kwargs
 
 
-def test_calibration_does_not_depend_on_what_the_heap_held(world):
+def test_calibration_does_not_depend_on_what_the_heap_held():
     """The same acquisition gives the same model to the last bit whatever memory the process freed before (the
-    study's records are compared bit for bit across workers): a least-squares solver that read memory it had not
-    written would give a worker's history away."""
+    study's records are compared bit for bit across workers). scipy's MINPACK 'lm', once the per-joint generator
+    fit's solver, did not: on the tag scene's paper protocol at 0.5 px, seed 0 (the 50 records of the default study
+    that differed between --jobs 1 and 2), freed blocks of ones changed its joint 1 fit in the last digits."""
     from sim_bridge.study import learn_model
     digests = set()
-    for k in range(4):
-        junk = np.random.default_rng(k).normal(size=311 * (k + 1)) * 1e200      # freed, left in the heap
-        del junk
-        model, _ = learn_model(world, 'paper', 0.5, 0, StudySettings())
-        digests.add(b''.join(np.ascontiguousarray(v).tobytes() for v in vars(model).values()
-                             if isinstance(v, np.ndarray)))
+    with StereoArmWorld(config_file('scene_puma_tags.yaml'), render=False) as tags:
+        for value in (0.0, 1.0, 1e200):
+            junk = [np.full(1000, value) for _ in range(50)]        # freed, left in the heap
+            del junk
+            model, _ = learn_model(tags, 'paper', 0.5, 0, StudySettings())
+            digests.add(b''.join(np.ascontiguousarray(v).tobytes() for v in vars(model).values()
+                                 if isinstance(v, np.ndarray)))
     assert len(digests) == 1
 
 
