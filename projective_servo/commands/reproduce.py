@@ -106,10 +106,11 @@ def _check_scene(world, args):
                          f'{world.scene.name!r}')
 
 
-def _cases(args, methods, settings):
-    """Every case; the scenes' tasks (hard and random ones take seconds each) chosen on the workers."""
-    from sim_bridge.study import Case
-    from sim_bridge.study.runner import map_jobs, tasks_job
+def _cases(args, methods, settings, workers):
+    """Every case; the scenes' tasks (hard and random ones take seconds each) chosen on the workers, the models
+    learned there meanwhile (they do not depend on the tasks)."""
+    from sim_bridge.study import Case, method_protocol
+    from sim_bridge.study.runner import tasks_job
     from sim_bridge.study.tasks import shipped_scenes
     from sim_bridge.world import StereoArmWorld
 
@@ -118,10 +119,17 @@ def _cases(args, methods, settings):
     for scene in scenes:
         with StereoArmWorld(scene, render=False) as world:
             _check_scene(world, args)
-    found = map_jobs(tasks_job, [(scene, args.task, not args.no_hard, args.random, args.task_seed, settings)
-                                 for scene in scenes], args.jobs, args.scheduler)
+    choosing = [workers.submit(tasks_job, scene, args.task, not args.no_hard, args.random, args.task_seed, settings)
+                for scene in scenes]
+    protocols = list(dict.fromkeys(p for p in map(method_protocol, methods) if p is not None))
+    for scene in scenes:
+        for sigma in args.sigma:
+            for seed in range(args.seeds):
+                for protocol in protocols:
+                    workers.model((scene, protocol, float(sigma), seed, settings.zero_task))
     cases = []
-    for scene, tasks in zip(scenes, found):
+    for scene, future in zip(scenes, choosing):
+        tasks = future.result()
         if isinstance(tasks, Exception):
             raise InputError(f'--random: {tasks}')
         cases += [Case(scene, task, float(sigma), int(m), seed, noise, methods, settings)
@@ -134,7 +142,7 @@ def run(args) -> int:
     _check(args)
     from sim_bridge.study import StudySettings, method_names, run_cases, write_report
     from sim_bridge.study.report import success_rows
-    from sim_bridge.study.runner import require_dask
+    from sim_bridge.study.runner import Workers, default_jobs, require_dask
 
     from ..errors import InputError
 
@@ -147,13 +155,14 @@ def run(args) -> int:
         require_dask()
     out = output_folder((args.out or Path('runs') / time.strftime('reproduce-%Y%m%d-%H%M%S')).resolve(), '--out')
     settings = StudySettings(max_frames=args.max_frames, zero_task=args.zero_task, gain=args.gain)
-    cases = _cases(args, methods, settings)
-    t0 = time.perf_counter()
-    results = run_cases(cases, jobs=args.jobs, scheduler=args.scheduler, progress=not args.quiet)
-    seconds = time.perf_counter() - t0
-    command = 'projective-servo ' + ' '.join(sys.argv[1:]) if sys.argv[1:] else 'projective-servo reproduce'
-    path = write_report(results, out, settings, command=command)
-    print(f'reproduce: {len(results)} runs in {seconds:.0f} s; report {path}')
+    with Workers(args.jobs or default_jobs(), args.scheduler) as workers:       # one pool for all of it
+        t0 = time.perf_counter()
+        cases = _cases(args, methods, settings, workers)
+        results = run_cases(cases, progress=not args.quiet, workers=workers)
+        seconds = time.perf_counter() - t0
+        command = 'projective-servo ' + ' '.join(sys.argv[1:]) if sys.argv[1:] else 'projective-servo reproduce'
+        path = write_report(results, out, settings, command=command, workers=workers if workers.local else None)
+    print(f'reproduce: {len(results)} runs in {seconds:.0f} s (tasks, calibrations, runs); report {path}')
     for r in success_rows(results, by=('scene', 'markers')):
         print(f'  {r["scene"]} {r["noise"]} noise {r["method"]:17s} sigma {r["sigma"]:<4g} markers {r["markers"]}: '
               f'success {100 * r["success_rate"]:.0f}% of {r["runs"]}, iterations {r["iterations"]:.0f}, '

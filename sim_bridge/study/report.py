@@ -421,9 +421,11 @@ def _calibration_lines(results) -> list[str]:
     return lines
 
 
-def _case_figures(results, out: Path) -> list[str]:
-    """Decay (Fig. 5) and joint (Fig. 4) plots of the first named task of each scene, first seed, per case."""
-    parts = []
+def _case_figures(results, out: Path, workers=None) -> tuple[list[str], list]:
+    """Decay (Fig. 5) and joint (Fig. 4) plots of the first named task of each scene, first seed, per case: (the
+    report's lines, the futures of the figures drawn on ``workers`` (a :class:`~sim_bridge.study.runner.Workers`;
+    None = drawn here, before this returns))."""
+    parts, futures = [], []
     first = {}
     for r in results:
         first.setdefault(r.scene, (r.task, r.noise))
@@ -436,19 +438,25 @@ def _case_figures(results, out: Path) -> list[str]:
         sel = [r for r in rs if r.seed == seed]
         tag = f'{scene}_sigma{sigma:g}_markers{markers}'
         title = f'{scene} {sel[0].task} ({sel[0].noise} noise), sigma = {sigma:g} px, {markers} markers, seed {seed}'
-        plot_decay(sel, out / f'decay_{tag}.png', title)
-        plot_joints(sel, out / f'joints_{tag}.png', title + ': joint trajectories')
+        for plot, path, what in ((plot_decay, out / f'decay_{tag}.png', title),
+                                 (plot_joints, out / f'joints_{tag}.png', title + ': joint trajectories')):
+            if workers is None:
+                plot(sel, path, what)
+            else:
+                futures.append(workers.submit(plot, sel, path, what))
         parts.append(f'![decay {tag}](decay_{tag}.png)\n')
         parts.append(f'![joints {tag}](joints_{tag}.png)\n')
-    return parts
+    return parts, futures
 
 
-def write_report(results, out_dir, settings: StudySettings | None = None, command: str = '') -> Path:
-    """report.md (tables per scene and task family, figures) and results.json into ``out_dir``."""
+def write_report(results, out_dir, settings: StudySettings | None = None, command: str = '', workers=None) -> Path:
+    """report.md (tables per scene and task family, figures) and results.json into ``out_dir``; ``workers`` (a
+    :class:`~sim_bridge.study.runner.Workers`) draw the per-case figures meanwhile."""
     settings = settings or StudySettings()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results = list(results)
+    figure_lines, drawing = _case_figures(results, out, workers)
     rows = summarize(results)
     runs = [r.to_dict() if r.task_family == 'named' else
             {**r.to_dict(), **{k: [] for k in BULKY_TRACES}} for r in results]
@@ -487,7 +495,9 @@ def write_report(results, out_dir, settings: StudySettings | None = None, comman
             if lines:
                 parts.append('\n'.join(lines) + '\n')
     parts.append('## Image error decay (Fig. 5) and joint trajectories (Fig. 4)\n')
-    parts.extend(_case_figures(results, out))
+    parts.extend(figure_lines)
+    for future in drawing:
+        future.result()
     parts.append('## Calibrations\n')
     parts.extend(_calibration_lines(results))
     parts.append('')

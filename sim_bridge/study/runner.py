@@ -1,8 +1,9 @@
 """Running many cases: in this process, in ``jobs`` local worker processes, or on a Dask cluster.
 
 A study is a list of :class:`Case` (scene file, task, sigma, markers, seed, noise mode, methods, settings).
-It runs in two phases: first every model the cases need is learned (one job per (scene, protocol,
-sigma, seed)), then every case runs with those models handed to it. Each job is seeded by its own
+Every model the cases need is learned once (one job per (scene, protocol, sigma, seed)), and each case runs,
+with those models handed to it, as soon as its own are learned: one pool of workers (:class:`Workers`) for
+everything, no worker waiting for a calibration other cases need. Each job is seeded by its own
 arguments (:func:`sim_bridge.study.core.stream`) and reads nothing of its worker's history, and the
 results are put back in the order of the cases, so the records do not depend on how many workers ran
 them, nor on which finished first. Workers keep one :class:`StereoArmWorld` per scene and limit BLAS to
@@ -20,6 +21,7 @@ import multiprocessing
 import os
 import sys
 import time
+from concurrent.futures import Future
 from dataclasses import dataclass
 
 from projective_servo.errors import InputError
@@ -27,7 +29,7 @@ from projective_servo.errors import InputError
 from ..world import StereoArmWorld
 from .core import RunResult, StudySettings, StudyTask, learn_model, method_names, method_protocol, run_case
 
-__all__ = ['Case', 'DaskMissingError', 'Progress', 'default_jobs', 'execute', 'map_jobs', 'model_keys', 'require_dask',
+__all__ = ['Case', 'DaskMissingError', 'Progress', 'Workers', 'default_jobs', 'map_jobs', 'model_keys', 'require_dask',
            'run_cases', 'run_study', 'tasks_job']
 
 
@@ -185,61 +187,111 @@ def require_dask() -> None:
                                'pip install "dask[distributed]" (pinned in requirements-dev.txt)') from None
 
 
-@contextlib.contextmanager
-def _executor(jobs: int, scheduler: str | None):
-    """A ``submit(fn, *args) -> future`` and an ``as_completed(futures)`` for the chosen way of running."""
-    if scheduler is not None:
-        require_dask()
-        from dask.distributed import Client, LocalCluster, as_completed
-        if scheduler == 'local':
-            cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None)
-            with cluster, Client(cluster) as client:
-                yield (lambda fn, *a: client.submit(fn, *a, pure=False)), as_completed
-        else:
-            try:
-                client = Client(scheduler, timeout=30)
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise InputError(f'--scheduler {scheduler}: cannot reach a dask scheduler there ({exc})') from None
-            with client:
-                yield (lambda fn, *a: client.submit(fn, *a, pure=False)), as_completed
-        return
-    if jobs <= 1:
-        yield None, None
-        return
-    from concurrent.futures import ProcessPoolExecutor
-    from concurrent.futures import as_completed as cf_completed
-    context = multiprocessing.get_context('spawn')       # no PyBullet client inherited by a fork
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-        yield pool.submit, cf_completed
+def _done(fn, *args) -> Future:
+    """``fn(*args)`` run now, as a finished future (the serial way)."""
+    future: Future = Future()
+    try:
+        future.set_result(fn(*args))
+    except Exception as exc:  # noqa: BLE001 - raised where its result is asked for, as a worker's would be
+        future.set_exception(exc)
+    return future
 
 
-def execute(fn, calls, submit=None, as_completed=None, progress=None, weigh=None) -> list:
-    """``[fn(*args) for args in calls]``, through ``submit`` when given; results in the order of ``calls``.
+class Workers:
+    """The processes a study runs on, started once for all it runs (tasks, calibrations, cases, figures).
 
-    ``progress``: a :class:`Progress`, updated with ``weigh(result) -> (runs, failures)`` (default (1, 0)).
+    ``jobs`` 1 without a scheduler: this process, each job run when it is submitted; ``jobs`` > 1: that many
+    local worker processes (spawned: no PyBullet client inherited by a fork); ``scheduler``: a Dask cluster (see
+    the module's docstring). :meth:`model` learns each model once per pool, whoever asks for it first.
     """
-    weigh = weigh or (lambda result: (1, 0))
-    out: list = [None] * len(calls)
-    if submit is None:
-        for i, args in enumerate(calls):
-            out[i] = fn(*args)
-            if progress is not None:
-                progress.update(*weigh(out[i]))
+
+    def __init__(self, jobs: int, scheduler: str | None = None):
+        if jobs < 1:
+            raise InputError(f'jobs must be >= 1, got {jobs}')
+        self.jobs, self.scheduler = int(jobs), scheduler
+        self._stack = contextlib.ExitStack()
+        self._submit = None
+        self._wait = None
+        self._models: dict = {}
+
+    def __enter__(self) -> Workers:
+        if self.scheduler is not None:
+            require_dask()
+            from dask.distributed import Client, LocalCluster, wait
+            if self.scheduler == 'local':
+                cluster = self._stack.enter_context(LocalCluster(n_workers=self.jobs, threads_per_worker=1,
+                                                                 processes=True, dashboard_address=None))
+                client = self._stack.enter_context(Client(cluster))
+            else:
+                try:
+                    client = Client(self.scheduler, timeout=30)
+                except (OSError, TimeoutError, ValueError) as exc:
+                    raise InputError(f'--scheduler {self.scheduler}: cannot reach a dask scheduler there '
+                                     f'({exc})') from None
+                self._stack.enter_context(client)
+            self._submit = lambda fn, *a: client.submit(fn, *a, pure=False)
+            self._wait = lambda fs: wait(fs, return_when='FIRST_COMPLETED')
+        elif self.jobs > 1:
+            from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+            context = multiprocessing.get_context('spawn')
+            pool = self._stack.enter_context(ProcessPoolExecutor(max_workers=self.jobs, mp_context=context))
+            self._submit = pool.submit
+            self._wait = lambda fs: wait(fs, return_when=FIRST_COMPLETED)
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is not None:                # an error: the models asked for ahead are not waited for
+            for future in self._models.values():
+                future.cancel()
+        self._stack.close()
+
+    @property
+    def local(self) -> bool:
+        """Whether the workers run on this machine (and so write files where this process reads them)."""
+        return self.scheduler in (None, 'local')
+
+    def submit(self, fn, *args):
+        """A future of ``fn(*args)`` on a worker."""
+        return _done(fn, *args) if self._submit is None else self._submit(fn, *args)
+
+    def wait(self, futures) -> tuple[set, set]:
+        """(done, not done) of ``futures`` once at least one is done."""
+        if self._wait is None:
+            return set(futures), set()
+        done, rest = self._wait(list(futures))
+        return set(done), set(rest)
+
+    def map(self, fn, calls, progress: Progress | None = None, weigh=None) -> list:
+        """``[fn(*args) for args in calls]`` on the workers, in the order of ``calls``; ``progress`` updated with
+        ``weigh(result) -> (runs, failures)`` (default (1, 0)) as they finish."""
+        futures = {self.submit(fn, *args): i for i, args in enumerate(calls)}
+        out: list = [None] * len(futures)
+        pending = set(futures)
+        while pending:
+            done, pending = self.wait(pending)
+            for future in done:
+                out[futures[future]] = future.result()
+                if progress is not None:
+                    progress.update(*(weigh or (lambda result: (1, 0)))(out[futures[future]]))
         return out
-    futures = {submit(fn, *args): i for i, args in enumerate(calls)}
-    for future in as_completed(list(futures)):
-        i = futures[future]
-        out[i] = future.result()
-        if progress is not None:
-            progress.update(*weigh(out[i]))
-    return out
+
+    def model(self, key):
+        """The future of the model of ``key`` (scene, protocol, sigma, seed, zero task), submitted on first use."""
+        if key not in self._models:
+            scene, protocol, sigma, seed, zero = key
+            self._models[key] = self.submit(learn_job, scene, protocol, sigma, seed, StudySettings(zero_task=zero))
+        return self._models[key]
 
 
-def map_jobs(fn, calls, jobs: int | None = None, scheduler: str | None = None) -> list:
-    """``[fn(*args) for args in calls]`` on the chosen workers (see :func:`run_cases`), in the order of ``calls``."""
+def map_jobs(fn, calls, jobs: int | None = None, scheduler: str | None = None, workers: Workers | None = None) -> list:
+    """``[fn(*args) for args in calls]`` on ``workers`` (default: a pool of its own, see :func:`run_cases`), in the
+    order of ``calls``."""
+    calls = list(calls)
+    if workers is not None:
+        return workers.map(fn, calls)
     jobs = default_jobs() if jobs is None else int(jobs)
-    with _executor(min(jobs, max(1, len(calls))), scheduler) as (submit, completed):
-        return execute(fn, list(calls), submit, completed)
+    with Workers(min(jobs, max(1, len(calls))), scheduler) as own:
+        return own.map(fn, calls)
 
 
 def model_keys(cases) -> list:
@@ -248,43 +300,71 @@ def model_keys(cases) -> list:
     keys: dict = {}
     for c in cases:
         for p in c.protocols():
-            keys.setdefault((c.scene, p, c.sigma, c.seed, c.settings.zero_task), None)
+            keys.setdefault(_model_key(c, p), None)
     return list(keys)
 
 
+def _model_key(case: Case, protocol: str) -> tuple:
+    return case.scene, protocol, case.sigma, case.seed, case.settings.zero_task
+
+
 def run_cases(cases, jobs: int | None = None, scheduler: str | None = None, progress: bool | None = True,
-              stream=None) -> list[RunResult]:
+              stream=None, workers: Workers | None = None) -> list[RunResult]:
     """Every case's records, in the order of ``cases`` (see the module's docstring).
 
     ``jobs``: worker processes (default :func:`default_jobs`; 1 = this process); ``scheduler``: None,
-    ``'local'`` or a Dask scheduler address; ``progress``: None/False = silent, True = a bar on a
-    terminal and plain lines otherwise, on ``stream`` (default stderr).
+    ``'local'`` or a Dask scheduler address; or ``workers``: a running :class:`Workers` (whose models already
+    learned or under way are used). ``progress``: None/False = silent, True = a bar on a terminal and plain lines
+    otherwise, on ``stream`` (default stderr). Each case is handed to a worker as soon as the models it needs
+    are learned (no wait for the others').
     """
     cases = list(cases)
-    jobs = default_jobs() if jobs is None else int(jobs)
-    if jobs < 1:
-        raise InputError(f'jobs must be >= 1, got {jobs}')
+    if workers is None:
+        jobs = default_jobs() if jobs is None else int(jobs)
+        with Workers(jobs, scheduler) as own:
+            return run_cases(cases, progress=progress, stream=stream, workers=own)
     keys = model_keys(cases)
-    with _executor(jobs, scheduler) as (submit, completed):
-        bar = Progress(len(keys), 'calibrations', stream) if progress and keys else None
-        calls = [(scene, p, sigma, seed, StudySettings(zero_task=zero)) for scene, p, sigma, seed, zero in keys]
-        learned = execute(learn_job, calls, submit, completed, bar,
-                          weigh=lambda result: (1, int(result[0] is None)))
+    learning = {workers.model(k): k for k in keys}
+    needs = [{_model_key(c, p) for p in c.protocols()} for c in cases]
+    users: dict = {}
+    for i, need in enumerate(needs):
+        for k in need:
+            users.setdefault(k, []).append(i)
+    models: dict = {}
+    runs: dict = {}
+    out: list = [None] * len(cases)
+    bars = [Progress(len(keys), 'calibrations', stream) if progress and keys else None,
+            Progress(sum(len(c.methods) for c in cases), 'runs', stream) if progress and cases else None]
+
+    def hand_out(i: int):
+        c = cases[i]
+        mine = {(p, c.sigma, c.seed, c.settings.zero_task): models[_model_key(c, p)] for p in c.protocols()}
+        future = workers.submit(case_job, c, mine)
+        runs[future] = i
+        return future
+
+    pending = set(learning) | {hand_out(i) for i, need in enumerate(needs) if not need}
+    while pending:
+        done, pending = workers.wait(pending)
+        for future in done:
+            if future in learning:
+                key = learning[future]
+                models[key] = future.result()
+                if bars[0] is not None:
+                    bars[0].update(1, int(models[key][0] is None))
+                for i in users[key]:
+                    needs[i].discard(key)
+                    if not needs[i]:
+                        pending.add(hand_out(i))
+            else:
+                i = runs.pop(future)
+                out[i] = future.result()
+                if bars[1] is not None:
+                    bars[1].update(len(out[i]), sum(not r.success for r in out[i]))
+    for bar in bars:
         if bar is not None:
             bar.close()
-        models = dict(zip(keys, learned))
-        calls = []
-        for c in cases:
-            zero = c.settings.zero_task
-            mine = {(p, c.sigma, c.seed, zero): models[(c.scene, p, c.sigma, c.seed, zero)] for p in c.protocols()}
-            calls.append((c, mine))
-        total = sum(len(c.methods) for c in cases)
-        bar = Progress(total, 'runs', stream) if progress and cases else None
-        records = execute(case_job, calls, submit, completed, bar,
-                          weigh=lambda rs: (len(rs), sum(not r.success for r in rs)))
-        if bar is not None:
-            bar.close()
-    return [r for rs in records for r in rs]
+    return [r for rs in out for r in rs]
 
 
 def run_study(seeds=(0, 1, 2), sigmas=(0.5, 0.1), protocols=('paper', 'multi'), markers=(3, 7),
