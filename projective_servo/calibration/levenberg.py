@@ -75,6 +75,8 @@ def levenberg_marquardt(fun, x0, jac, ftol: float = 1e-8, xtol: float = 1e-8, gt
     diag = np.ones(len(x))
     while True:
         J = np.asarray(jac(x), dtype=float)
+        if not np.isfinite(J).all():                # nowhere to go from here: the caller judges the residual
+            return x
         norms = np.linalg.norm(J, axis=0)
         if first:
             diag = np.where(norms == 0.0, 1.0, norms)
