@@ -148,9 +148,9 @@ def _mode_rows(seeds, log):
     from projective_servo.robot import RobotProfile
     from sim_bridge.profiles import profile_for_scene
     from sim_bridge.scene import load_scene
-    rows = ['| scene | acquisition | simulated s (median) | views | estimation s | held-out RMS (px) | '
+    rows = ['| scene | acquisition | simulated s (median) | views | returns left out | estimation s | held-out RMS (px) | '
             'truth-started (px) | ratio | held-out / stop and go |',
-            '| --- | --- | --- | --- | --- | --- | --- | --- | --- |']
+            '| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |']
     for scene_file, task in SCENES:
         with tempfile.TemporaryDirectory() as tmp:
             profile = RobotProfile.load(profile_for_scene(load_scene(config_file(scene_file)), Path(tmp)))
@@ -170,13 +170,15 @@ def _mode_rows(seeds, log):
                 est = time.perf_counter() - t0
                 truth, _ = rig.truth_started_model(obs)
                 figures.setdefault(mode, []).append((seconds, obs.n_views, est, rig.held_out_rms(model, test),
-                                                     rig.held_out_rms(truth, test)))
+                                                     rig.held_out_rms(truth, test),
+                                                     getattr(acq, 'returns_left_out', np.nan)))
                 rig.close()
         base = np.median(np.array(figures['stop and go'])[:, 3])
         for mode, values in figures.items():
             a = np.median(np.array(values), axis=0)
-            rows.append(f'| {scene_file} | {mode} | {a[0]:.1f} | {a[1]:.0f} | {a[2]:.1f} | {a[3]:.3f} | {a[4]:.3f} | '
-                        f'{a[3] / a[4]:.3f} | {a[3] / base:.2f} |')
+            left_out = '-' if np.isnan(a[5]) else f'{a[5]:.0f}'
+            rows.append(f'| {scene_file} | {mode} | {a[0]:.1f} | {a[1]:.0f} | {left_out} | {a[2]:.1f} | {a[3]:.3f} | '
+                        f'{a[4]:.3f} | {a[3] / a[4]:.3f} | {a[3] / base:.2f} |')
             log(rows[-1])
     return rows
 
@@ -198,7 +200,9 @@ def main():
         f'Target: every median within 10 % of its truth-started limit: {"met" if ok else "NOT met"}.', '',
         f'Stop and go (the default) and continuous, driven in-process at the robot profile\'s limits, sigma '
         f'{SCENE_SIGMA} px per frame, {args.mode_seeds} seeds; held-out configurations within the stop-and-go '
-        f'trial motions, the same for both:', '', *modes])
+        f'trial motions, the same for both. Returns left out: stop and go leaves out a return to the zero '
+        f'reference once the frames averaged there give it within mean_error_px (calibration.acquisition, '
+        f'step 4; the simulator\'s identical renders: all but the last), none with this noise:', '', *modes])
     write_section('calibration_scenes', 'Calibration on every shipped scene with automatic trial amplitudes '
                   '(issue 13)', body, command=f'python benchmarks/bench_calibration_scenes.py --seeds {seeds} '
                   f'--mode-seeds {args.mode_seeds}')

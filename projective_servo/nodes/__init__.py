@@ -6,5 +6,6 @@ One module per node (a Node subclass and ``main``); the pieces every node shares
   (:mod:`projective_servo.settings`: one field per setting), validated before they are applied;
 * :mod:`.running`: :func:`~.running.run_node`, every ``main()`` (signals, exit codes);
 * :mod:`.conversions`: every message <-> array conversion, and the ``~/status`` DiagnosticStatus;
+* :mod:`.graph`: whether a command would reach a listener other than the bag recorder;
 * :mod:`projective_servo.topics`: every topic, service and node name.
 """
