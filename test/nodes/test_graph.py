@@ -48,3 +48,28 @@ def test_a_publisher_is_listened_to_only_by_a_matched_subscriber_other_than_the_
         executor.shutdown()
         for node in nodes:
             node.destroy_node()
+
+
+def test_rosbag2s_recorder_is_no_listener_either(ros_context):
+    """``ros2 bag record`` (node rosbag2_recorder) records the commands but moves no arm."""
+    from rclpy.executors import SingleThreadedExecutor
+    sender = Node('sender', context=ros_context)
+    pub = sender.create_publisher(JointTrajectory, topics.TRAJECTORY, 10)
+    recorder = Node('rosbag2_recorder', context=ros_context)
+    recorder.create_subscription(JointTrajectory, topics.TRAJECTORY, lambda _m: None, 10)
+    executor = SingleThreadedExecutor(context=ros_context)
+    nodes = [sender, recorder]
+    try:
+        for node in nodes:
+            executor.add_node(node)
+        assert spin_until(executor, lambda: pub.get_subscription_count() == 1, 10.0)
+        assert not listened_to(sender, pub) and not recorder_subscribes(sender, topics.TRAJECTORY)
+        arm = Node('arm', context=ros_context)
+        nodes.append(arm)
+        arm.create_subscription(JointTrajectory, topics.TRAJECTORY, lambda _m: None, 10)
+        executor.add_node(arm)
+        assert spin_until(executor, lambda: listened_to(sender, pub), 10.0)
+    finally:
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
