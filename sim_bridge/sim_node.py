@@ -27,7 +27,8 @@ of the ``joints`` parameter, held until the next command) and
 zero header stamp means "now", an empty point list stops the robot). A command of the wrong length,
 with NaN/inf, or naming unknown joints is rejected with a logged error and changes nothing; values
 past the limits are clamped (logged at most once per second). Commands take effect at the next
-tick (joint state, exposure or publication instant).
+tick (joint state, exposure or publication instant); of velocity commands that arrived meanwhile,
+the newest (a queue of depth 1, like a ros2_control controller's command buffer).
 
 Time. The world advances in fixed physics steps (``physics_rate``) from one tick to the next. With
 ``real_time_factor`` r > 0 ticks are paced at ``r`` simulated seconds per wall second (slower if
@@ -222,7 +223,11 @@ class StereoArmSimNode(Node):
                 self._sync_topics.append(topic)
                 if topic not in (topics.VELOCITY_COMMANDS, topics.TRAJECTORY):
                     self.create_subscription(msg_type, topic, lambda msg, t=topic: self._sync_received(t, msg), 10)
-        self.create_subscription(Float64MultiArray, topics.VELOCITY_COMMANDS, self._on_velocity, 10)
+        # the newest velocity command only (queue depth 1), as a ros2_control command interface holds it: an
+        # executor takes one message per subscription and wait, and the frame timer is always ready while the
+        # simulator runs behind real time, so a deeper queue kept each burst of commands (frames answered
+        # together) as a lag that never drained (in one run the commands acted 60 ms, then 310 ms late)
+        self.create_subscription(Float64MultiArray, topics.VELOCITY_COMMANDS, self._on_velocity, 1)
         self.create_subscription(JointTrajectory, topics.TRAJECTORY, self._on_trajectory, 10)
         self._next_due = time.monotonic()
         self._timer = None

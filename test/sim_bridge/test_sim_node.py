@@ -219,6 +219,46 @@ def test_commands_over_topics_move_the_robot(ros_context):
         sim.destroy_node()
 
 
+
+def test_the_newest_velocity_command_is_taken_not_a_queue(ros_context):
+    """A burst of commands (frames answered together) must not become a lag: with the frame timer always
+    ready (here: as fast as possible; live: a simulator behind real time) the executor takes one message
+    a wait, so a queue of commands was applied one frame after the other, each burst a lasting delay."""
+    sim = _sim(ros_context, Parameter('publish_images', value=False))
+    probe = Probe(ros_context)
+    listener = Node('burst_listener', context=ros_context)
+    heard = []
+    listener.create_subscription(Float64MultiArray, topics.VELOCITY_COMMANDS, heard.append, 10)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sim)
+    ex.add_node(probe)
+    ex_listener = SingleThreadedExecutor(context=ros_context)
+    ex_listener.add_node(listener)
+    try:
+        assert spin_until(ex, lambda: sim.count_publishers(topics.VELOCITY_COMMANDS) > 0 and probe.got['joints'], 10)
+        assert spin_until(ex_listener, lambda: probe.velocity.get_subscription_count() >= 2, 10)
+        burst = [0.01, 0.02, 0.03, 0.04, 0.05]
+        for v in burst:
+            probe.velocity.publish(Float64MultiArray(data=[v, 0, 0, 0, 0, 0]))
+        assert spin_until(ex_listener, lambda: len(heard) == len(burst), 10)      # delivered to this process
+        seen = []
+        def newest_applied():
+            v = float(sim.world.joint_velocities()[0])
+            if v and (not seen or seen[-1] != v):
+                seen.append(v)
+            return v == pytest.approx(burst[-1])
+        assert spin_until(ex, newest_applied, 10)
+        assert seen == [pytest.approx(burst[-1])], seen         # the newest at once, not the queue in turn
+        qos = [s.qos_profile.depth for s in sim.subscriptions if s.topic_name == topics.VELOCITY_COMMANDS]
+        assert qos == [1]
+    finally:
+        ex.shutdown()
+        ex_listener.shutdown()
+        listener.destroy_node()
+        probe.destroy_node()
+        sim.destroy_node()
+
+
 class Responder(Node):
     """A deterministic consumer: answers each features frame (matched by stamp to its joint state)
     with a velocity command computed from both (a joint-space P law plus a feature-driven term)."""
