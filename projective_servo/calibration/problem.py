@@ -36,6 +36,10 @@ class CalibrationSettings:
         Run the bundle adjustment with a soft-L1 loss first.
     max_nfev, score_nfev : int
         Evaluation limits of the bundle adjustment and of the scoring of candidate frames.
+    continue_nfev : int
+        An attempt of the bundle adjustment that stopped on ``max_nfev`` above the noise, but within
+        twice the expected RMS, is carried on for up to this many more evaluations before the next
+        start is tried (0: never).
     max_frames : int
         Candidate rig frames tried (best score first) until the bundle adjustment ends near the
         noise level.
@@ -61,6 +65,7 @@ class CalibrationSettings:
     directions: int = 80
     robust: bool = True
     max_nfev: int = 200
+    continue_nfev: int = 1000
     score_nfev: int = 8
     max_frames: int = 8
     min_revolute: int = 3

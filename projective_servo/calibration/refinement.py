@@ -22,7 +22,7 @@ from .generators import Generators
 from .problem import CalibrationSettings
 from .reconstruction import Reconstruction
 
-__all__ = ['Attempt', 'adjust', 'best_adjustment', 'expected_rms']
+__all__ = ['Attempt', 'adjust', 'best_adjustment', 'continued', 'expected_rms']
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,24 +49,56 @@ class Attempt:
     frame_used: int = 1
 
 
+def _conditioned(state: RigState):
+    """The state in a well-conditioned gauge for the solver (its points' centroid at the origin, their
+    mean distance from it 1), and the map back to the given gauge."""
+    centre = state.X.mean(axis=0)
+    scale = np.sqrt(((state.X - centre) ** 2).sum(axis=1)).mean()
+    return state.similarity(1.0 / scale, centre), lambda s: s.similarity(scale, -centre / scale)
+
+
 def adjust(rec: Reconstruction, start: Start, settings: CalibrationSettings) -> Attempt:
     """Stage 5 from a prepared start: the global shared-rig bundle adjustment over every view."""
     t0 = time.perf_counter()
     state, recon, dq = start.state, start.recon, rec.views.dq
     left, right = (x[:, recon] for x in rec.views.only(recon))
     sub = RigState(state.Q_left, state.Q_right, state.kinds, state.axes, state.axis_points, state.X[recon])
-    frame = sub.X.mean(axis=0), np.sqrt(((sub.X - sub.X.mean(axis=0)) ** 2).sum(axis=1)).mean()
-    sub = sub.similarity(1.0 / frame[1], frame[0])       # well-conditioned gauge for the solver
+    sub, back = _conditioned(sub)
     info_r = None
     if settings.robust:
         sub, info_r = bundle_adjust(sub, dq, left, right, loss='soft_l1', f_scale=max(3 * rec.sigma, 0.1),
                                     max_nfev=settings.max_nfev)
     sub, info = bundle_adjust(sub, dq, left, right, max_nfev=settings.max_nfev)
-    sub = sub.similarity(frame[1], -frame[0] / frame[1]).with_unit_prismatic()  # the start's scale and origin
+    sub = back(sub).with_unit_prismatic()                  # the start's scale and origin
     stage = {'name': 'bundle', 'rms_px': info['rms'], 'robust_rms_px': info_r['rms'] if info_r else None,
              'nfev': info['nfev'] + (info_r['nfev'] if info_r else 0), 'seconds': time.perf_counter() - t0}
     rec.views.say(f'bundle adjustment: {info["rms"]:.3f} px')
     return Attempt(sub, info, recon, list(start.stages) + [stage])
+
+
+def continued(rec: Reconstruction, attempt: Attempt, settings: CalibrationSettings) -> Attempt:
+    """The least-squares adjustment of ``attempt`` carried on from where it stopped on its evaluation
+    limit (``status`` 0), up to ``settings.continue_nfev`` more evaluations; ``attempt`` itself when it
+    had converged or when carrying on does not lower its RMS. :func:`best_adjustment` carries on an
+    attempt that stopped above the noise but within twice the expected RMS before it tries the next start.
+
+    At 1 px noise a poorly determined start (the paper's one motion per joint) can need several times
+    ``max_nfev`` to reach its optimum: stopped at the limit, an attempt looks like a local minimum above
+    the noise and every other frame and restart is tried, each stopped at the limit too."""
+    if attempt.info['status'] != 0 or settings.continue_nfev <= 0:
+        return attempt
+    t0 = time.perf_counter()
+    left, right = (x[:, attempt.recon] for x in rec.views.only(attempt.recon))
+    sub, back = _conditioned(attempt.state)
+    sub, info = bundle_adjust(sub, rec.views.dq, left, right, max_nfev=settings.continue_nfev)
+    if not info['rms'] < attempt.info['rms']:
+        return attempt
+    rec.views.say(f'bundle adjustment carried on from its evaluation limit: {attempt.info["rms"]:.3f} -> '
+                  f'{info["rms"]:.3f} px')
+    stage = dict(attempt.stages[-1], rms_px=info['rms'], nfev=attempt.stages[-1]['nfev'] + info['nfev'],
+                 continued_nfev=info['nfev'], seconds=attempt.stages[-1]['seconds'] + time.perf_counter() - t0)
+    return replace(attempt, state=back(sub).with_unit_prismatic(), info=info,
+                   stages=list(attempt.stages[:-1]) + [stage])
 
 
 def expected_rms(rec: Reconstruction) -> float:
@@ -103,8 +135,15 @@ def best_adjustment(rec: Reconstruction, gens: Generators, frames: FrameCandidat
     def prepare(frame):
         return prepare_start(rec, gens, frames, frame, settings)
 
+    def attempt_from(start, **changes):
+        # an attempt stopped on its evaluation limit near the noise (within twice the expected RMS) is carried on:
+        # it is on its way to the optimum; one farther off is a local minimum, and the next start is cheaper
+        attempt = replace(adjust(rec, start, settings), **changes)
+        near = not good(attempt) and attempt.info['rms'] <= 2.0 * expected
+        return continued(rec, attempt, settings) if near else attempt
+
     first = scored[0]
-    best = adjust(rec, prepare(first), settings)
+    best = attempt_from(prepare(first))
     tried = [first]
     if not good(best) and frames.pending:           # the other candidate frames, scored only now
         frames = score_remaining(rec, gens, frames, settings)
@@ -115,7 +154,7 @@ def best_adjustment(rec: Reconstruction, gens: Generators, frames: FrameCandidat
             # before trying it cost ten times the calibration)
             say(f'the bundle adjustment stopped at {best.info["rms"]:.3f} px (expected {expected:.3f} px): '
                 'the best-scored frame next')
-            attempt = replace(adjust(rec, prepare(scored[0]), settings), frame_used=2)
+            attempt = attempt_from(prepare(scored[0]), frame_used=2)
             tried.append(scored[0])
             if attempt.info['rms'] < best.info['rms']:
                 best = attempt
@@ -125,7 +164,7 @@ def best_adjustment(rec: Reconstruction, gens: Generators, frames: FrameCandidat
             f'preparing {len(others)} more candidate frames')
         starts = sorted((prepare(f) for f in others), key=lambda s: s.start_rms)
         for i, start in enumerate(starts):
-            attempt = replace(adjust(rec, start, settings), frame_used=i + len(tried) + 1)
+            attempt = attempt_from(start, frame_used=i + len(tried) + 1)
             if attempt.info['rms'] < best.info['rms']:
                 best = attempt
             if good(attempt):
@@ -136,8 +175,8 @@ def best_adjustment(rec: Reconstruction, gens: Generators, frames: FrameCandidat
         base = prepare(scored[0])
         jitter = np.random.default_rng(settings.restart_seed)
         for i in range(settings.restarts):
-            attempt = replace(adjust(rec, replace(base, state=_jittered(base.state, i, jitter)), settings),
-                              frame_used=len(scored) + i + 1)
+            attempt = attempt_from(replace(base, state=_jittered(base.state, i, jitter)),
+                                   frame_used=len(scored) + i + 1)
             say(f'restart {i + 1} from a jittered start: {attempt.info["rms"]:.3f} px')
             if attempt.info['rms'] < best.info['rms']:
                 best = attempt

@@ -101,3 +101,19 @@ def test_every_generator_of_a_noisy_one_motion_acquisition_reaches_the_noise():
     assert gens.accepted.all(), gens.report['joints']
     for G, kind in zip(gens.G, views.kinds):
         check_generator(G, kind, rtol=1e-8)
+
+
+def test_an_adjustment_stopped_on_its_evaluation_limit_near_the_noise_is_carried_on():
+    """At 1 px a one-motion start could need more than max_nfev evaluations: stopped there, it looked like a
+    local minimum (bench_calibration's sim row, seed 19: 0.912 px against 0.844 px from the truth, every other
+    frame and restart tried for 115 s). Carried on, it reaches the noise level."""
+    scene = puma_scene('paper')
+    obs = scene.observations(paper_protocol(scene.zero_reference, scene.kinds, scene.amplitudes), 0.5,
+                             np.random.default_rng(1))
+    few = dict(max_nfev=6, restarts=0, max_frames=1, robust=False)
+    stopped = calibrate(obs, CalibrationSettings(**few, continue_nfev=0), rng=np.random.default_rng(1))
+    carried = calibrate(obs, CalibrationSettings(**few), rng=np.random.default_rng(1))
+    expected = carried.stages[-1]['expected_rms_px']
+    assert 1.2 * expected + 0.01 < stopped.rms <= 2.0 * expected and 'continued_nfev' not in stopped.stages[-1]
+    assert carried.rms <= 1.05 * expected and carried.stages[-1]['continued_nfev'] > 0
+    assert carried.stages[-1]['nfev'] == 6 + carried.stages[-1]['continued_nfev']
