@@ -7,6 +7,7 @@ trajectory subscription appears 1 s after a recorder's: ``DemoDriver.move_to`` (
 the arm is there; sent once, the trajectory is lost the same way.
 """
 import argparse
+import contextlib
 import threading
 import time
 
@@ -53,10 +54,10 @@ class LateArm(Node):
         self.pub.publish(msg)
 
 
-@pytest.fixture
-def graph(ros_context):
-    """A recorder-like subscriber from the start and a late arm, spun in a thread."""
-    recorder = Node('recorder_like', context=ros_context)
+@contextlib.contextmanager
+def _spun(ros_context, recorder_name):
+    """A subscriber named ``recorder_name`` from the start and a late arm, spun in a thread."""
+    recorder = Node(recorder_name, context=ros_context)
     seen = []
     recorder.create_subscription(JointTrajectory, topics.TRAJECTORY, seen.append, 10)
     arm = LateArm(ros_context, delay=1.0)
@@ -65,11 +66,20 @@ def graph(ros_context):
     executor.add_node(arm)
     thread = threading.Thread(target=executor.spin, daemon=True)
     thread.start()
-    yield arm, seen
-    executor.shutdown()
-    thread.join(5)
-    arm.destroy_node()
-    recorder.destroy_node()
+    try:
+        yield arm, seen
+    finally:
+        executor.shutdown()
+        thread.join(5)
+        arm.destroy_node()
+        recorder.destroy_node()
+
+
+@pytest.fixture
+def graph(ros_context):
+    """A recorder-like subscriber (not the bag recorder's name) from the start and a late arm."""
+    with _spun(ros_context, 'recorder_like') as spun:
+        yield spun
 
 
 def test_move_to_resends_until_the_arm_moves_and_waits_until_it_is_there(ros_context, graph):
@@ -94,25 +104,14 @@ def test_sent_once_the_trajectory_is_lost(ros_context, graph):
 def test_with_the_bag_recorder_listening_first_the_trajectory_is_sent_once_the_arm_listens(ros_context):
     """The bag recorder (node ``bag_recorder``) alone is nobody to send a trajectory to: move_to waits for
     the arm's subscription, so that even sent once the trajectory reaches the arm."""
-    recorder = Node(topics.RECORDER_NODE, context=ros_context)
-    seen = []
-    recorder.create_subscription(JointTrajectory, topics.TRAJECTORY, seen.append, 10)
-    arm = LateArm(ros_context, delay=1.0)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(recorder)
-    executor.add_node(arm)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
-    driver = DemoDriver(JOINTS, context=ros_context)
-    try:
-        assert driver.move_to(TARGET, 1.0, timeout=20.0, resend_after=100.0)
-        np.testing.assert_allclose(arm.q, TARGET, atol=2e-3)
-        assert arm.received == 1 and len(seen) == 1
-    finally:
-        executor.shutdown()
-        thread.join(5)
-        for node in (driver, arm, recorder):
-            node.destroy_node()
+    with _spun(ros_context, topics.RECORDER_NODE) as (arm, seen):
+        driver = DemoDriver(JOINTS, context=ros_context)
+        try:
+            assert driver.move_to(TARGET, 1.0, timeout=20.0, resend_after=100.0)
+            np.testing.assert_allclose(arm.q, TARGET, atol=2e-3)
+            assert arm.received == 1 and len(seen) == 1
+        finally:
+            driver.destroy_node()
 
 
 def test_the_command_line_names_what_does_not_fit():
