@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
+from ..errors import CalibrationError, ModelFileError
 from ..joints import REVOLUTE
 from ..model import JointSpec, ProjectiveModel
 from ..observations import Observations
@@ -180,9 +181,14 @@ def _result(rec: Reconstruction, stages: list, best: Attempt, t_start: float,
         views.say(f'warning: {warning}')
     points = np.full((obs.n_markers, 4), np.nan)
     points[recon] = np.c_[sub.X, np.ones(len(sub.X))]
-    model = ProjectiveModel(joints=[JointSpec(nm, kd) for nm, kd in obs.joints], zero_reference=obs.zero_reference,
-                            P_left=sub.Q_left, P_right=sub.Q_right, generators=twist_generators(sub),
-                            points=points, marker_ids=obs.marker_ids, quality=quality)
+    try:
+        model = ProjectiveModel(joints=[JointSpec(nm, kd) for nm, kd in obs.joints],
+                                zero_reference=obs.zero_reference, P_left=sub.Q_left, P_right=sub.Q_right,
+                                generators=twist_generators(sub), points=points, marker_ids=obs.marker_ids,
+                                quality=quality)
+    except ModelFileError as error:     # the optimum is no model (e.g. the cameras collapsed into one centre)
+        raise CalibrationError(f'the bundle adjustment ended in a degenerate model ({error}; RMS '
+                               f'{best.info["rms"]:.3f} px): more views per joint or larger trial motions') from None
     X = np.zeros((obs.n_markers, 3))
     X[recon] = sub.X
     final = RigState(sub.Q_left, sub.Q_right, sub.kinds, sub.axes, sub.axis_points, X)

@@ -117,3 +117,18 @@ def test_an_adjustment_stopped_on_its_evaluation_limit_near_the_noise_is_carried
     assert 1.2 * expected + 0.01 < stopped.rms <= 2.0 * expected and 'continued_nfev' not in stopped.stages[-1]
     assert carried.rms <= 1.05 * expected and carried.stages[-1]['continued_nfev'] > 0
     assert carried.stages[-1]['nfev'] == 6 + carried.stages[-1]['continued_nfev']
+
+
+def test_an_optimum_that_is_no_model_is_a_calibration_error(monkeypatch):
+    """The sim rig's one-motion views at 1 px without the robust stage (seed 19) ended with both cameras in one
+    centre: the model's own check refused it as a ModelFileError, as if a file were wrong. The calibration says
+    that it failed, and why."""
+    from projective_servo.calibration import pipeline
+    from projective_servo.errors import ModelFileError
+
+    def collapsed(**_fields):
+        raise ModelFileError('P_left, P_right: the two cameras have the same centre (no stereo baseline)')
+    monkeypatch.setattr(pipeline, 'ProjectiveModel', collapsed)
+    with pytest.raises(CalibrationError, match='degenerate model .*same centre') as raised:
+        calibrate(_exact_views().obs)
+    assert not isinstance(raised.value, ModelFileError)
