@@ -171,7 +171,7 @@ def _mode_rows(seeds, log):
                 truth, _ = rig.truth_started_model(obs)
                 figures.setdefault(mode, []).append((seconds, obs.n_views, est, rig.held_out_rms(model, test),
                                                      rig.held_out_rms(truth, test),
-                                                     getattr(acq, 'returns_left_out', np.nan)))
+                                                     acq.returns_left_out if mode == 'stop and go' else np.nan))
                 rig.close()
         base = np.median(np.array(figures['stop and go'])[:, 3])
         for mode, values in figures.items():

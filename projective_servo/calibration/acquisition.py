@@ -84,6 +84,8 @@ class MeasuredViews:
     ids: np.ndarray | None
     phase: str
     error: str | None
+    #: returns to the zero reference left out (stop and go, step 4; a sweep makes none)
+    returns_left_out: int = 0
 
     def progress(self) -> str:      # pragma: no cover - each acquisition says where it is
         raise NotImplementedError

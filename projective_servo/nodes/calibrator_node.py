@@ -395,8 +395,8 @@ class CalibratorNode(Node):
         # a command published before the controller matched would be lost (a recorder alone does not count)
         if not await self._wait_for(lambda: listened_to(self, self.trajectory_pub), st.pose_timeout):
             response.success = False
-            response.message = (f'acquire: nobody but the bag recorder subscribes to {topics.TRAJECTORY} (is the '
-                                f'joint trajectory controller running?); the arm was not moved')
+            response.message = (f'acquire: no subscriber of {topics.TRAJECTORY} other than a bag recorder has '
+                                f'matched (is the joint trajectory controller running?); the arm was not moved')
             self.get_logger().error(response.message)
             return response
         longest = max(self._move_duration(np.asarray(q0), p) for p in poses)
@@ -540,7 +540,7 @@ class CalibratorNode(Node):
         self.model = model
         self.model_pub.publish(String(data=model.to_yaml()))
         self.acquisitions += 1
-        if getattr(acq, 'returns_left_out', 0):     # stop and go only (calibration.acquisition, step 4)
+        if acq.returns_left_out:     # stop and go only (calibration.acquisition, step 4)
             used += (f' {acq.returns_left_out} return(s) to the zero reference left out (its frames so far gave '
                      f'it within mean_error_px).')
         short = f' {len(acq.warnings)} warning(s) (see the log).' if acq.warnings else ''

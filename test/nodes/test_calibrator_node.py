@@ -200,7 +200,7 @@ def test_without_a_trajectory_controller_the_acquisition_is_refused_by_name(ros_
         assert spin_until(executor, lambda: node.trajectory_pub.get_subscription_count() > 0, timeout=10.0)
         response = _call(executor, client, timeout=30.0)
         assert not response.success
-        assert f'nobody but the bag recorder subscribes to {topics.TRAJECTORY}' in response.message
+        assert f'no subscriber of {topics.TRAJECTORY} other than a bag recorder has matched' in response.message
         assert 'not moved' in response.message and not recorded
         assert not (tmp_path / 'MODEL.yaml').exists() and not (tmp_path / 'OBS.json').exists()
         executor.remove_node(recorder)
