@@ -16,7 +16,8 @@ Rows (``--rows``, comma separated), each with the latency compensation on and of
 
 The figures of :mod:`projective_servo.loop_quality` (``doc/live_loop.md``) come from each run's bag:
 overshoot against the taught goal configuration, the error stack's deviation from the straight line
-and past zero, growths of |e|, settling time, and the latency by stage.
+and past zero, growths of |e|, settling time (the image figures on the error as measured,
+``/servo/measured_error``, with the compensation on or off), and the latency by stage.
 
 Runs are kept in ``--store`` (JSON) and merged: each invocation adds ``--runs`` runs of each of its
 rows, and the section is rewritten from every stored run, so a long benchmark runs in parts (e.g. one
@@ -99,6 +100,7 @@ def figures(summary: dict) -> dict:
             'settling_s': loop.get('settling_s'), 'servo_s': summary.get('servo_seconds'),
             'iterations': summary.get('iterations'), 'wall_s': summary.get('wall_s'),
             **{f'{k}_ms': (stages.get(k) or {}).get('median') for k in ('image_left', 'features', 'command')},
+            'error_stack': loop.get('error_stack'),
             'state': summary.get('servo_state') or f'no result (exit {summary.get("returncode")})'}
 
 
@@ -146,7 +148,7 @@ def table(results: dict, sync: dict) -> str:
         if not runs:
             continue
         ok = sum(r['converged'] for r in runs)
-        med = {k: _med([r[k] for r in runs]) for k in runs[0] if k not in ('converged', 'state')}
+        med = {k: _med([r[k] for r in runs]) for k in runs[0] if k not in ('converged', 'state', 'error_stack')}
         over = [r['max_overshoot'] for r in runs if r['max_overshoot'] is not None]
         lines.append(
             f'| {_label(row, variant)} | {comp} | {len(runs)} | {ok}/{len(runs)} '
@@ -180,6 +182,10 @@ def body(results: dict, sync: dict, task: str, loads: list, failures: list, para
             'the first 5 frames; every run converges (the loaded row: convergence only). The `targets` column '
             'judges the worst run of the row; a target missed is a finding, not tuned away.\n\n'
             f'Machine load (1, 5, 15-min load averages as uptime gives them, per invocation): {"; ".join(loads)}.')
+    stacks = sorted({str(r.get('error_stack')) for runs in results.values() for r in runs})
+    text += (f'\n\nThe image figures (deviation, past zero, growths, settling) are taken on these error stacks: '
+             f'{" and ".join(stacks)} (doc/live_loop.md: with the compensation on, the stack the law acts on is its '
+             f'prediction for when the command acts, not what the cameras saw).')
     if parallel:
         text += ('\n\nSome runs ran concurrently (`--parallel`): the runs of rows `default` and `latency` of a '
                  'round at the same time.')

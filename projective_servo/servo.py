@@ -6,7 +6,8 @@ One call of :meth:`ServoController.step` per stereo feature frame runs the named
 1. the error stack ``e = s - s*`` over the markers in use (configured, in the goal, reconstructed
    in the model, and seen in both images now), stacked per marker as (u_l, v_l, u_r, v_r); given
    the joint values at the frame's exposure, moved forward with the model to when the command acts,
-   ``s + m(q_effect) - m(q_image)`` (:mod:`projective_servo.latency`);
+   ``s + m(q_effect) - m(q_image)`` (:mod:`projective_servo.latency`); the output keeps both
+   (``error``, the stack the law acts on, and ``measured_error``, the images' as measured);
 2. the image Jacobian ``J`` of eq. (46) at the measured joint values (``q_effect`` when compensated;
    or at the goal's, or the mean of both: ViSP's ``vpServo::CURRENT``, ``DESIRED``, ``MEAN``);
 3. the law (``law``): the servo law of eq. (47), ``qdot = -lambda J^+ e``
@@ -350,14 +351,15 @@ class ServoController:
         self._progress = self._monitor(self.config)
         self._target, self._target_markers, self._law_note = None, (), None   # the model law's warm start
 
-    def _idle_output(self, message=None) -> ServoOutput:
+    def _last_figures(self) -> dict[str, Any]:
+        """The latest output's error figures, for an output without a frame of its own (none before the first)."""
         last = self._last_output
-        kw: dict[str, Any] = {}
-        if last is not None:
-            kw = {'error': last.error, 'error_rms_px': last.error_rms_px, 'error_max_px': last.error_max_px,
-                  'condition_number': last.condition_number, 'markers_used': last.markers_used}
+        return {} if last is None else {k: getattr(last, k) for k in (
+            'error', 'measured_error', 'error_rms_px', 'error_max_px', 'condition_number', 'markers_used')}
+
+    def _idle_output(self, message=None) -> ServoOutput:
         out = ServoOutput(np.zeros(self.config.n_joints), self.state, message or self._describe(),
-                          self.iteration, **kw)
+                          self.iteration, **self._last_figures())
         self._last_output = out
         return out
 
@@ -367,10 +369,8 @@ class ServoController:
         if not gentle:
             self._motion.stop_now()
         self._set_state(state, f'{state.description}: {detail}')
-        last = self._last_output
-        if 'error' not in figures and last is not None:
-            figures = {'error': last.error, 'error_rms_px': last.error_rms_px, 'error_max_px': last.error_max_px,
-                       'condition_number': last.condition_number, 'markers_used': last.markers_used, **figures}
+        if 'error' not in figures:
+            figures = {**self._last_figures(), **figures}
         out = ServoOutput(np.zeros(self.config.n_joints), state, self.message, self.iteration, **figures)
         self._last_output = out
         return out
@@ -466,10 +466,10 @@ class ServoController:
                 return self._halt(ServoState.HALTED_LOST_MARKERS, detail, markers_used=used)
             return self._report(markers_used=used)
         try:
-            error = image_error(features, self.goal, used)
+            error = measured = image_error(features, self.goal, used)
             compensate, q_law = self._compensation(q_at_image, q_at_effect, q)    # q_law: when the command acts
             if compensate is not None:
-                error = error + latency_correction(self.model, self._to_model(q_law), compensate, used)
+                error = measured + latency_correction(self.model, self._to_model(q_law), compensate, used)
             rms, peak = error_norms(error)
             J, J_current = self._jacobians(q_law, used)                              # 2. the Jacobian
             gain = float(self.config.gain_law()(peak))
@@ -481,8 +481,8 @@ class ServoController:
                 return self._halt(ServoState.HALTED_INVALID_INPUT, str(exc), markers_used=used)
             return self._idle_output()
         cond = condition_number(J_current, law.sigma if J is J_current else None, self.config.rank)
-        figures = {'error': error, 'error_rms_px': rms, 'error_max_px': peak, 'condition_number': cond,
-                   'markers_used': used, 'compensated': compensate is not None}
+        figures = {'error': error, 'measured_error': measured, 'error_rms_px': rms, 'error_max_px': peak,
+                   'condition_number': cond, 'markers_used': used, 'compensated': compensate is not None}
         if not running:
             return self._report(**figures)
         self.iteration += 1

@@ -74,7 +74,11 @@ class ServoOutput:
     iteration : int
         Control updates since the last start.
     error : ndarray, shape (4 k,)
-        ``s - s*`` over ``markers_used``, per marker (u_l, v_l, u_r, v_r); empty if unavailable.
+        ``s - s*`` over ``markers_used``, per marker (u_l, v_l, u_r, v_r), the stack the law acted on
+        (with ``compensated``, moved forward to when the command acts); empty if unavailable.
+    measured_error : ndarray, shape (4 k,)
+        The same stack as the frame's features measured it (at their exposure, before the latency
+        compensation): what the cameras saw. Equal to ``error`` when not ``compensated``.
     error_rms_px, error_max_px, condition_number : float
         NaN when unavailable (no goal, no model, too few markers).
     markers_used : tuple of int
@@ -94,6 +98,7 @@ class ServoOutput:
     message: str
     iteration: int = 0
     error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    measured_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     error_rms_px: float = float('nan')
     error_max_px: float = float('nan')
     condition_number: float = float('nan')

@@ -7,8 +7,8 @@ name): :func:`private` gives their full name, e.g. ``private(SERVO_NODE, STATUS)
 
 __all__ = ['CALIBRATOR_ACQUIRE', 'CALIBRATOR_NODE', 'CLOCK', 'COMMAND_TOPICS', 'FEATURES', 'JOINT_STATES',
            'LEFT_IMAGE', 'MODEL', 'PLAYER_NODE', 'RECORDER_NODE', 'RIGHT_IMAGE', 'SERVO_CAPTURE_GOAL',
-           'SERVO_ERROR', 'SERVO_GOAL_FEATURES', 'SERVO_NODE', 'SERVO_PAUSE', 'SERVO_START', 'SERVO_STOP',
-           'SIM_NODE', 'STATUS', 'TRACKER_DEBUG_IMAGE', 'TRACKER_NODE', 'TRAJECTORY', 'VELOCITY_COMMANDS',
+           'SERVO_ERROR', 'SERVO_GOAL_FEATURES', 'SERVO_MEASURED_ERROR', 'SERVO_NODE', 'SERVO_PAUSE', 'SERVO_START',
+           'SERVO_STOP', 'SIM_NODE', 'STATUS', 'TRACKER_DEBUG_IMAGE', 'TRACKER_NODE', 'TRAJECTORY', 'VELOCITY_COMMANDS',
            'private']
 
 # -- shared topics ------------------------------------------------------------------------------
@@ -34,7 +34,10 @@ SIM_NODE = 'stereo_arm_sim'
 # -- private topics and services (relative to their node) ---------------------------------------
 #: every node's diagnostic_msgs/DiagnosticStatus
 STATUS = '~/status'
+#: the servo's error stack s - s* as its law used it (latency-compensated: predicted for when the command acts)
 SERVO_ERROR = '~/error'
+#: the same stack as the frame's features measured it (at their exposure): what the cameras saw
+SERVO_MEASURED_ERROR = '~/measured_error'
 SERVO_GOAL_FEATURES = '~/goal_features'
 SERVO_CAPTURE_GOAL = '~/capture_goal'
 SERVO_START = '~/start'

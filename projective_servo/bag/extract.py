@@ -62,6 +62,7 @@ TOPICS = {
     'trajectory': topics.TRAJECTORY,
     'model': topics.MODEL,
     'servo_error': topics.private(topics.SERVO_NODE, topics.SERVO_ERROR),
+    'servo_measured_error': topics.private(topics.SERVO_NODE, topics.SERVO_MEASURED_ERROR),
     'servo_status': topics.private(topics.SERVO_NODE, topics.STATUS),
     'servo_goal': topics.private(topics.SERVO_NODE, topics.SERVO_GOAL_FEATURES),
     'calibrator_status': topics.private(topics.CALIBRATOR_NODE, topics.STATUS),
@@ -159,7 +160,7 @@ class RunData:
     velocity_commands : CommandTrack   (values: (n,) arrays)
     trajectory_commands : CommandTrack (values: (P, n) arrays of point positions; names set)
     models : list of (log_time ns, model YAML text)
-    servo_errors : CommandTrack        (values: error stacks, shape (4 k,))
+    servo_errors : CommandTrack        (values: error stacks, shape (4 k,), as the servo's law used them)
     status : dict of topic -> list of (log_time ns, level, message, {key: value})
     goal_features : list of (log_time, StereoFeatures)  from ``/servo/goal_features``
     skipped : dict of topic -> why it could not be decoded
@@ -168,6 +169,8 @@ class RunData:
     bag : BagInfo                      the bag's state after the read: damaged chunks, missing messages
     image_stamps : dict of image topic -> (stamps s, log_times ns)  the camera images' header stamps and
         receive times (read from the serialized header, the pixels are never decoded)
+    servo_measured_errors : CommandTrack  the error stacks as measured, before the latency compensation
+        (empty in a bag of a servo that did not publish them)
     """
 
     features: FeatureTrack | None
@@ -183,6 +186,7 @@ class RunData:
     clock: ClockTrack | None = None
     bag: BagInfo | None = None
     image_stamps: dict = field(default_factory=dict)
+    servo_measured_errors: CommandTrack = field(default_factory=lambda: CommandTrack(np.zeros(0, np.int64), []))
 
     def stamp_of_log_time(self, log_times) -> np.ndarray:
         """Receive times (ns) -> the stamp axis (s), interpolated through the joint states."""
@@ -306,7 +310,7 @@ def load_run(path, topics: dict | None = None) -> RunData:
         return CommandTrack(np.array([m.log_time for m in msgs], dtype=np.int64),
                             [np.asarray(m.msg.data, float) for m in msgs])
 
-    vel, errs = floats(names['velocity']), floats(names['servo_error'])
+    vel, errs, measured = floats(names['velocity']), floats(names['servo_error']), floats(names['servo_measured_error'])
     traj_msgs = by_topic[names['trajectory']]
     traj = CommandTrack(np.array([m.log_time for m in traj_msgs], dtype=np.int64),
                         [np.array([np.asarray(p.positions, float) for p in m.msg.points]) for m in traj_msgs],
@@ -329,7 +333,7 @@ def load_run(path, topics: dict | None = None) -> RunData:
     image_stamps = {t: (np.array([st for st, _lt in rows], float), np.array([lt for _st, lt in rows], np.int64))
                     for t, rows in images.items() if rows}
     return RunData(feats, joints, vel, traj, models, errs, status, goals, skipped, reader.info.path, clock,
-                   reader.info, image_stamps)
+                   reader.info, image_stamps, measured)
 
 
 def stationary_segments(joints: JointTrack, position_tol: float = 1e-4, velocity_tol: float = 1e-3,

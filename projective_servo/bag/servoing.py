@@ -96,7 +96,8 @@ class ServoPhase:
     features : FeatureTrack  frames in the window
     joints : JointTrack or None  joint states in the window
     commands : CommandTrack  velocity commands in the window (see :func:`servo_window`)
-    errors : CommandTrack  ``/servo/error`` stacks in the window (may be empty)
+    errors : CommandTrack  ``/servo/error`` stacks in the window (may be empty): as the law used them
+        (with the latency compensation, predicted for when the command acts)
     error_norm : ndarray (E,)  Euclidean norm of each error stack (px)
     error_times : ndarray (E,)  their stamps (s)
     initial : StereoFeatures  first frame of the window
@@ -112,6 +113,8 @@ class ServoPhase:
         age of the image data when the robot gets the command (rendering or exposure, tracking,
         transport, the servo's update); NaN where the instant cannot be placed
     stamp_clock : str  how the stamps were placed on the log-time axis (see :func:`capture_log_times`)
+    measured_errors : CommandTrack  ``/servo/measured_error`` stacks in the window: as the frames measured
+        them, before the compensation (empty in a bag of a servo that did not publish them)
 
     A command is attributed to the last frame the *recorder* received before it (the bag does not
     say which frame the servo used). When the next frame reaches the recorder while the servo is
@@ -135,6 +138,15 @@ class ServoPhase:
     final_state: str = ''
     stamp_latencies_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     stamp_clock: str = 'unknown'
+    measured_errors: CommandTrack = field(default_factory=lambda: CommandTrack(np.zeros(0, np.int64), []))
+
+    @property
+    def loop_errors(self) -> tuple[CommandTrack, str]:
+        """(the stacks the live-loop figures are taken on, which they are): as measured when recorded (what
+        the cameras saw; the compensated stack is the servo's prediction), else as the law used them."""
+        if len(self.measured_errors):
+            return self.measured_errors, f'measured ({TOPICS["servo_measured_error"]})'
+        return self.errors, f'as the law used it ({TOPICS["servo_error"]})'
 
 
 def servo_window(run: RunData) -> tuple[int, int]:
@@ -237,9 +249,7 @@ def servo_phase(run: RunData) -> ServoPhase:
                 jm[after[0]:rest[0] + 1] = True
         joints = JointTrack(run.joints.stamps[jm], run.joints.log_times[jm], run.joints.names,
                             run.joints.position[jm], run.joints.velocity[jm])
-    emask = (run.servo_errors.log_times >= start) & (run.servo_errors.log_times <= end)
-    errors = CommandTrack(run.servo_errors.log_times[emask],
-                          [e for e, k in zip(run.servo_errors.values, emask) if k])
+    errors, measured = (_window(track, start, end) for track in (run.servo_errors, run.servo_measured_errors))
     norms = np.array([float(np.linalg.norm(e)) if len(e) else np.nan for e in errors.values])
     statuses = [s for s in run.status.get(TOPICS['servo_status'], []) if start <= s[0] <= end]
     final_state = statuses[-1][3].get('state', statuses[-1][2]) if statuses else ''
@@ -254,11 +264,11 @@ def servo_phase(run: RunData) -> ServoPhase:
             used = _used_markers(s[3])
             if used:
                 break
-        t_err = errors.log_times[0]
-        before = np.nonzero(run.features.log_times <= t_err)[0]
-        if used and len(before) and len(errors.values[0]) == 4 * len(used):
+        first = (measured if len(measured) else errors)     # the measured stack is the frame's own
+        before = np.nonzero(run.features.log_times <= first.log_times[0])[0]
+        if used and len(before) and len(first.values[0]) == 4 * len(used):
             frame = run.features.frame(before[-1]).select(used)
-            e = errors.values[0].reshape(-1, 4)
+            e = first.values[0].reshape(-1, 4)
             left = frame.left - e[:, 0:2]
             right = frame.right - e[:, 2:4]
             goal = StereoFeatures(frame.stamp, np.asarray(used), left, right)
@@ -276,7 +286,13 @@ def servo_phase(run: RunData) -> ServoPhase:
     return ServoPhase(start, end, feats, joints,
                       CommandTrack(in_window, [c for c, k in zip(vel.values, cmask) if k]), errors, norms,
                       run.stamp_of_log_time(errors.log_times) if len(errors) else np.zeros(0),
-                      feats.frame(0), goal, source, lat, final_state, stamp_lat, stamp_clock)
+                      feats.frame(0), goal, source, lat, final_state, stamp_lat, stamp_clock, measured)
+
+
+def _window(track: CommandTrack, start: int, end: int) -> CommandTrack:
+    """The messages of ``track`` received from ``start`` to ``end`` (ns)."""
+    mask = (track.log_times >= start) & (track.log_times <= end)
+    return CommandTrack(track.log_times[mask], [v for v, k in zip(track.values, mask) if k])
 
 
 #: the start of the servo's status message after ~/capture_goal succeeded (projective_servo.goal)
@@ -305,16 +321,18 @@ def goal_configuration(run: RunData, phase: ServoPhase, q_goal=None) -> tuple[np
 
 
 def phase_errors(phase: ServoPhase) -> tuple[np.ndarray, np.ndarray]:
-    """(times s, stacks (E, 4N)) of the phase's error stacks of its most frequent marker set, finite ones.
+    """(times s, stacks (E, 4N)) of the phase's error stacks of its most frequent marker set, finite ones:
+    those of :attr:`ServoPhase.loop_errors` (as measured when recorded).
 
     The receive times (log time) are used: they are on one clock with each other whatever the stamps are.
     """
-    lengths = [len(e) for e in phase.errors.values if len(e)]
+    track, _which = phase.loop_errors
+    lengths = [len(e) for e in track.values if len(e)]
     if not lengths:
         return np.zeros(0), np.zeros((0, 0))
     common = max(set(lengths), key=lengths.count)
-    keep = [k for k, e in enumerate(phase.errors.values) if len(e) == common and np.isfinite(e).all()]
-    return (phase.errors.log_times[keep] * 1e-9, np.array([phase.errors.values[k] for k in keep]).reshape(-1, common))
+    keep = [k for k, e in enumerate(track.values) if len(e) == common and np.isfinite(e).all()]
+    return (track.log_times[keep] * 1e-9, np.array([track.values[k] for k in keep]).reshape(-1, common))
 
 
 def phase_quality(run: RunData, phase: ServoPhase, tolerance_px: float, q_goal=None):

@@ -225,14 +225,16 @@ def loop_figures(run, phase, q_goal=None, tolerance_px=None) -> dict:
     """How the servo moved (doc/live_loop.md) and its latency by stage, as ``summary.json`` holds them.
 
     ``loop``: :class:`projective_servo.loop_quality.LoopQuality` as a dict plus ``goal_configuration``
-    (where q* came from) and ``tolerance_px``, or None when the phase has no joint states or error
-    stacks; ``latency_by_stage_ms``: per stage of :data:`projective_servo.bag.servoing.STAGES`
+    (where q* came from), ``tolerance_px`` and ``error_stack`` (which stacks the image figures are taken
+    on: :attr:`projective_servo.bag.servoing.ServoPhase.loop_errors`), or None when the phase has no joint
+    states or error stacks; ``latency_by_stage_ms``: per stage of :data:`projective_servo.bag.servoing.STAGES`
     present in the bag, its median, p99, min, max and count.
     """
     from ..bag.servoing import STAGES, phase_quality, stage_latencies
     tol = float(tolerance_px) if tolerance_px is not None else _default_tolerance_px()
     quality, source = phase_quality(run, phase, tol, q_goal)
-    loop = None if quality is None else {**quality.as_dict(), 'goal_configuration': source, 'tolerance_px': tol}
+    loop = None if quality is None else {**quality.as_dict(), 'goal_configuration': source, 'tolerance_px': tol,
+                                         'error_stack': phase.loop_errors[1]}
     loop_note = '' if loop is not None else \
         f'not measurable (goal configuration: {source}; {len(phase.errors)} error stacks)'
     labels = dict(STAGES)
@@ -253,8 +255,8 @@ def _loop_lines(fig: dict) -> list:
     out = ['\n### How the servo moved (definitions: doc/live_loop.md)\n',
            f'- largest overshoot per joint (fraction of its travel, joints moving more than 2 deg): '
            f'{over or "no joint moved more than 2 deg"}; goal configuration: {loop["goal_configuration"]}',
-           f'- error stack: up to **{loop["deviation_px"]:.1f} px** from the straight line to the goal, '
-           f'**{loop["past_zero_px"]:.1f} px** past zero',
+           f'- error stack ({loop["error_stack"]}): up to **{loop["deviation_px"]:.1f} px** from the straight '
+           f'line to the goal, **{loop["past_zero_px"]:.1f} px** past zero',
            f'- |e| grew by more than 5 % (+0.5 px) between frames **{loop["growths"]}** times after the first 5 frames',
            f'- settling time (max |s - s*| stays below {loop["tolerance_px"]:g} px): {settle}; '
            f'joint path {loop["joint_path_ratio"]:.2f} x the straight one']

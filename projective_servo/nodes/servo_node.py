@@ -15,7 +15,10 @@ Publishes
     latency_ms, stamp_latency_ms, latency_compensated, actuation_delay_ms, commands) after every update;
     ``commands`` counts the commands the node has published (a bag's analysis finds an update's
     command by it: :func:`projective_servo.bag.servoing.servo_phase`); ``~/error``
-    (std_msgs/Float64MultiArray, the error stack ``s - s*`` per marker (u_l, v_l, u_r, v_r)).
+    (std_msgs/Float64MultiArray, the error stack ``s - s*`` per marker (u_l, v_l, u_r, v_r) the law
+    acted on: with the latency compensation, predicted for when the command acts) and
+    ``~/measured_error`` (the same stack as the frame's features measured it, before the
+    compensation: what the cameras saw; the live-loop figures are taken on it), after each status.
 Services
     ``~/capture_goal`` (std_srvs/Trigger): averages the next ``goal_frames`` frames (and the joint
     values at them) into the goal — teaching by showing; ``~/start``, ``~/stop`` (Trigger);
@@ -180,6 +183,7 @@ class ServoNode(Node):
         self.command_pub = self.create_publisher(Float64MultiArray, topics.VELOCITY_COMMANDS, 10)
         self.status_pub = self.create_publisher(DiagnosticStatus, topics.STATUS, 10)
         self.error_pub = self.create_publisher(Float64MultiArray, topics.SERVO_ERROR, 10)
+        self.measured_error_pub = self.create_publisher(Float64MultiArray, topics.SERVO_MEASURED_ERROR, 10)
         # the capture awaits frames: its own callback group, so that the frames' callbacks can run meanwhile
         self.create_service(Trigger, topics.SERVO_CAPTURE_GOAL, self._on_capture_goal,
                             callback_group=MutuallyExclusiveCallbackGroup())
@@ -328,6 +332,8 @@ class ServoNode(Node):
         self.published_statuses += 1
         if len(out.error):
             self.error_pub.publish(Float64MultiArray(data=out.error.tolist()))
+        if len(out.measured_error):
+            self.measured_error_pub.publish(Float64MultiArray(data=out.measured_error.tolist()))
 
     def _publish_command(self, command: np.ndarray):
         self.command_pub.publish(Float64MultiArray(data=[float(v) for v in command]))

@@ -233,6 +233,41 @@ def test_servo_phase_counts_the_closing_command_the_recorder_logged_late():
     assert servo_phase(run).commands.log_times.tolist() == [31, 41]
 
 
+def _compensated_run(measured: bool) -> RunData:
+    """A servo phase of 20 frames whose published (compensated) stacks swing while the measured ones decay."""
+    n = 20
+    t = np.arange(n, dtype=np.int64) * 100 + 100
+    features = FeatureTrack(t * 1e-9, t, np.array([0]), np.zeros((n, 1, 2)), np.zeros((n, 1, 2)))
+    joints = JointTrack(t * 1e-9, t + 1, ['j1'], np.linspace(0.0, 0.2, n)[:, None], np.zeros((n, 1)))
+    commands = CommandTrack(t + 3, [np.array([0.1])] * n)
+    states = [(50, 'idle', 0)] + [(int(t[k]) + 5, 'running' if k < n - 1 else 'converged', k + 1) for k in range(n)]
+    statuses = [(time, 0, '', {'state': st, 'commands': str(c), 'markers_used': '0'}) for time, st, c in states]
+    decay = [100.0 * 0.8 ** k * np.array([1.0, 0.5, 1.0, 0.5]) for k in range(n)]
+    swings = [e * (1.6 if k % 2 and k > 6 else 1.0) for k, e in enumerate(decay)]   # the prediction's growths
+    empty = CommandTrack(np.zeros(0, np.int64), [])
+    stacks = CommandTrack(t + 7, swings)
+    return RunData(features, joints, commands, empty, [], stacks, {'/servo/status': statuses}, [], {}, 'test',
+                   servo_measured_errors=CommandTrack(t + 8, decay) if measured else empty)
+
+
+def test_the_loop_figures_are_taken_on_the_measured_error_when_recorded():
+    """The compensated stack (/servo/error) is the servo's prediction: its growths are not the images'. The
+    figures take /servo/measured_error when the bag has it, else (an older servo's bag) /servo/error."""
+    from projective_servo.bag.servoing import phase_quality
+    from projective_servo.commands.analyze import loop_figures
+    run = _compensated_run(measured=True)
+    phase = servo_phase(run)
+    assert len(phase.measured_errors) == len(phase.errors) == 20
+    quality, _ = phase_quality(run, phase, 2.0, q_goal=[0.2])
+    assert quality.growths == 0
+    loop = loop_figures(run, phase, [0.2], 2.0)['loop']
+    assert loop['error_stack'].startswith('measured (/servo/measured_error)') and loop['growths'] == 0
+    older = _compensated_run(measured=False)
+    quality, _ = phase_quality(older, servo_phase(older), 2.0, q_goal=[0.2])
+    assert quality.growths >= 4
+    assert loop_figures(older, servo_phase(older), [0.2], 2.0)['loop']['error_stack'].endswith('(/servo/error)')
+
+
 @pytest.mark.parametrize('frames', [0, -1, 2.5, True])
 def test_frames_per_pose_must_be_a_whole_number_of_frames(recorded, frames):
     from projective_servo.errors import InputError

@@ -61,12 +61,14 @@ class Rig:
         self.features_pub = self.io.create_publisher(PointCloud2, '/stereo/features', 10)
         self.joints_pub = self.io.create_publisher(JointState, '/joint_states', 10)
         self.goal_pub = self.io.create_publisher(PointCloud2, '/servo/goal_features', 10)
-        self.commands, self.statuses, self.errors = [], [], []
+        self.commands, self.statuses, self.errors, self.measured_errors = [], [], [], []
         self.io.create_subscription(Float64MultiArray, '/joint_velocity_controller/commands',
                                     lambda m: self.commands.append(np.array(m.data)), 100)
         self.io.create_subscription(DiagnosticStatus, '/servo/status', self.statuses.append, 100)
         self.io.create_subscription(Float64MultiArray, '/servo/error', lambda m: self.errors.append(np.array(m.data)),
                                     100)
+        self.io.create_subscription(Float64MultiArray, '/servo/measured_error',
+                                    lambda m: self.measured_errors.append(np.array(m.data)), 100)
         self.clients = {name: self.io.create_client(Trigger, f'/servo/{name}')
                         for name in ('capture_goal', 'start', 'stop')}
         self.clients['pause'] = self.io.create_client(SetBool, '/servo/pause')
@@ -725,17 +727,20 @@ def test_latency_compensation_uses_the_joint_states_at_the_image_stamp(make_rig,
     stamped(q_then, t - 0.1)
     stamped(rig.world.joint_positions(), t)
     assert spin_until(rig.executor, lambda: rig.servo.joint_states_received >= n + 2, 5.0)
-    m, k = rig.servo.updates, len(rig.errors)
+    m, k, j = rig.servo.updates, len(rig.errors), len(rig.measured_errors)
     msg = features_to_msg(frame_then)
     msg.header.stamp = sec_to_stamp(t - 0.1)
     rig.features_pub.publish(msg)
-    assert spin_until(rig.executor, lambda: rig.servo.updates > m and len(rig.errors) > k, 5.0)
+    assert spin_until(rig.executor, lambda: rig.servo.updates > m and len(rig.errors) > k
+                      and len(rig.measured_errors) > j, 5.0)
     rig.sync()
     goal = rig.servo.controller.goal.stack()
     expected = (frame_now if compensate else frame_then).stack() - goal
     assert rig.status()['latency_compensated'] == ('true' if compensate else 'false')
     assert rig.status()['commands'] == str(rig.servo.published_commands) and rig.servo.published_commands > 0
     assert np.abs(rig.errors[-1] - expected).max() < 1e-3                 # the exact model: exactly now's
+    # ~/measured_error: the frame's own stack, what the cameras saw, whether compensated or not
+    assert np.abs(rig.measured_errors[-1] - (frame_then.stack() - goal)).max() < 1e-9
     assert np.abs(frame_now.stack() - frame_then.stack()).max() > 10       # px: the motion is large
 
 

@@ -596,3 +596,22 @@ def test_a_halt_keeps_the_latest_error_figures(model):
     assert out.state == ServoState.HALTED_STALE_INPUT
     assert out.error_rms_px == running.error_rms_px and math.isfinite(out.error_rms_px)
     assert out.markers_used == running.markers_used
+
+
+def test_the_output_keeps_the_error_as_measured_beside_the_compensated_one(model):
+    """With the compensation the law acts on the prediction; ``measured_error`` is what the frame measured."""
+    rng = np.random.default_rng(46)
+    q_now = Q_START + np.radians([1.0, -0.5, 0.7, 1.5, -1.0, 2.0])
+    ctl = controller(model, rng, input_timeout=0.1)
+    ctl.start()
+    measured = frame(model, Q_START, rng).stack() - ctl.goal.stack()
+    out = ctl.step(frame(model, Q_START, rng), q_now, 1.0, q_at_image=Q_START)
+    assert out.compensated and np.abs(out.error - measured).max() > 1.0     # the prediction moved it
+    np.testing.assert_allclose(out.measured_error, measured, atol=1e-9)
+    halted = ctl.check_inputs(2.0, 1.0, 1.0)       # an output without a frame keeps both
+    np.testing.assert_array_equal(halted.measured_error, out.measured_error)
+    np.testing.assert_array_equal(halted.error, out.error)
+    plain = controller(model, rng, latency_compensation=False)
+    plain.start()
+    out = plain.step(frame(model, Q_START, rng), q_now, 0.0, q_at_image=Q_START)
+    np.testing.assert_array_equal(out.measured_error, out.error)
