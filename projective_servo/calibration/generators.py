@@ -2,11 +2,12 @@
 
 Per joint, the matrix logarithm of the normalized 3D homography (eqs. 10, 12) of each of its trial
 views divided by the encoder displacement (eq. 27 generalized; ERRATA), and their mean, are the
-first generators; then a per-joint fit keeping the generator exactly a p-rotation or
+first generators (from the homographies refined on the images first, then from those fitted to the
+triangulated points); then a per-joint fit keeping the generator exactly a p-rotation or
 p-translation, ``G = H_J^-1 Ĵ H_J`` (eqs. 20-24, 29-30), of the reprojection error of the
 zero-reference and that joint's views (zero-reference points free), retried from each of them and
-from the Jordan-frame seeds of each (:func:`jordan_frames`). A joint is *accepted* when its residual
-is below ``accept_sigma`` times the noise level.
+from the Jordan-frame seeds of each (:func:`jordan_frames`) until a fit ends at the noise level. A
+joint is *accepted* when its residual is below ``accept_sigma`` times the noise level.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..displacement import displacement_from_points
+from ..displacement import displacement_from_points, refine_displacement
 from ..errors import CalibrationError, DegenerateError, InputError
 from ..joints import (
     J_ROTATION,
@@ -197,37 +198,54 @@ def _fit_joint(H0, kind, dq, M0, P_left, P_right, left, right, max_nfev):
     return G, rms, np.c_[x[d:].reshape(N, 3), np.ones(N)]
 
 
-def _view_generator(M0, Mv, dqv, kind):
-    """The generator of one trial view: the log of its normalized 3D homography over the encoder's dq."""
+def _view_generator(H, dqv, kind):
+    """The generator of one trial view: the log of its normalized 3D homography H over the encoder's dq."""
     with warnings.catch_warnings():        # a noisy H: its log is only a start anyway
         warnings.simplefilter('ignore', RuntimeWarning)
-        return joint_log(displacement_from_points(M0, Mv), dqv, kind)
+        return joint_log(H, dqv, kind)
 
 
-def _view_starts(rec: Reconstruction, k: int, views) -> list:
-    """The single-view generators of joint k (each from the markers that view shares with the zero reference)."""
+def _view_starts(rec: Reconstruction, k: int, views) -> tuple[list, list]:
+    """The single-view generators of joint k (each from the markers that view shares with the zero reference):
+    those of the views' homographies refined on the reprojection error (eq. 10 in the images), and those of the
+    homographies fitted to the triangulated points (eq. 12, algebraic), tried in that order.
+
+    At 1 px noise the point fit's homography can be far enough off that the per-joint fit from its generator
+    ends in a local minimum above the noise; the refined one lies nearer the fit's optimum (bench_calibration's
+    analytic scene, paper protocol, 1 px, seed 2: joints 2, 3 at 1.64, 2.65 px from the point fits, at 0.51,
+    0.63 px from the refined homographies, as from the truth). The point fit's generators stay as further starts
+    (joint 6 of that seed reaches the noise from its own only)."""
     obs, say = rec.views.obs, rec.views.say
-    starts = []
+    refined, algebraic = [], []
     for v in views:
         common = rec.known0 & obs.visible[v]
         if common.sum() < MIN_MARKERS:
             continue
+        dq = rec.views.dq[v, k]
         try:
-            starts.append(_view_generator(rec.M0[common], rec.M_all[v, common], rec.views.dq[v, k], obs.kinds[k]))
+            H = displacement_from_points(rec.M0[common], rec.M_all[v, common])
+            algebraic.append(_view_generator(H, dq, obs.kinds[k]))
+            H = refine_displacement(H, rec.M0[common], obs.left[v][common], obs.right[v][common], rec.P_left,
+                                    rec.P_right).H
+            refined.append(_view_generator(H, dq, obs.kinds[k]))
         except (DegenerateError, InputError, CalibrationError, np.linalg.LinAlgError, ValueError) as exc:
             say(f"{obs.joint_names[k]}: view {v} gives no generator ({exc})")
-    return starts
+    return refined, algebraic
 
 
 def _fit_one_joint(rec: Reconstruction, k: int, threshold: float):
-    """Joint k's best per-joint fit from its starts: (G or None, rms, report entry)."""
+    """Joint k's best per-joint fit from its starts: (G or None, rms, report entry).
+
+    The starts are tried until a fit ends at the noise level (half the acceptance ``threshold``): one accepted
+    but above the noise may be a local minimum the next start avoids (bench_calibration's analytic scene, paper
+    protocol, 1 px, seed 14: joint 5 at 1.46 px from its first start, 0.59 px from its second)."""
     views_ = rec.views
     name, kind = views_.names[k], views_.kinds[k]
     views = np.flatnonzero(views_.single[:, k])
-    starts = _view_starts(rec, k, views)
-    if not starts:
+    candidates = [G0 for starts in _view_starts(rec, k, views)
+                  for G0 in ([np.mean(starts, axis=0)] if len(starts) > 1 else []) + starts]
+    if not candidates:
         return None, np.inf, {'joint': name, 'accepted': False, 'rms_px': None, 'starts': 0}
-    candidates = ([np.mean(starts, axis=0)] if len(starts) > 1 else []) + starts
     fit_views = np.concatenate([views_.zero_views, views])
     fit_left = views_.obs.left[fit_views][:, rec.known0]
     fit_right = views_.obs.right[fit_views][:, rec.known0]
@@ -240,7 +258,7 @@ def _fit_one_joint(rec: Reconstruction, k: int, threshold: float):
                                max_nfev=400)
         if G is not None and rms < best[1]:
             best = (G, rms)
-        if best[1] < threshold:
+        if best[1] < threshold / 2:
             break
     report = {'joint': name, 'accepted': bool(best[1] < threshold),
               'rms_px': float(best[1]) if np.isfinite(best[1]) else None, 'starts': tried}

@@ -84,7 +84,7 @@ def test_the_per_joint_fit_does_not_depend_on_the_last_digits_of_its_start():
         fit_views = np.concatenate([views.zero_views, moved])
         args = (views.kinds[k], views.dq[fit_views, k], rec.M0[rec.known0], rec.P_left, rec.P_right,
                 views.obs.left[fit_views][:, rec.known0], views.obs.right[fit_views][:, rec.known0])
-        for H0 in jordan_frames(_view_starts(rec, k, moved)[0], views.kinds[k]):
+        for H0 in jordan_frames(_view_starts(rec, k, moved)[0][0], views.kinds[k]):
             rms = np.array([_fit_joint(H0 * (1 + rel), *args, max_nfev=400)[1] for rel in (0.0, 1e-13, -3e-14)])
             accepted = rms < 2 * rec.sigma
             assert accepted.all() or not accepted.any(), (k + 1, rms)
@@ -92,13 +92,18 @@ def test_the_per_joint_fit_does_not_depend_on_the_last_digits_of_its_start():
                 np.testing.assert_allclose(rms, rms[0], rtol=2e-3, err_msg=f"joint {k + 1}")
 
 
-def test_every_generator_of_a_noisy_one_motion_acquisition_reaches_the_noise():
-    """Seed 14 of bench_calibration's analytic row at 1 px: the truth-started per-joint fits all end below 2 sigma;
-    the fit from the trial views' starts did for joints 1, 2, 4, 6 only, and the frames of stage 3 built from those
-    ended the calibration 795 px off the truth-started model's held-out error (2.4 px)."""
-    views, rec = _paper_views_at_1px(14)
+@pytest.mark.parametrize('seed', [14, 2])
+def test_every_generator_of_a_noisy_one_motion_acquisition_reaches_the_noise(seed):
+    """Seeds 14 and 2 of bench_calibration's analytic row at 1 px: the truth-started per-joint fits all end below
+    the noise level. Seed 14: the fit from the trial views' starts did for joints 1, 2, 4, 6 only, and the frames of
+    stage 3 built from those ended the calibration 795 px off the truth-started model's held-out error (2.4 px).
+    Seed 2: from the generators of the homographies fitted to the triangulated points, joints 2 and 3 ended at 1.64
+    and 2.65 px (0.51, 0.63 from the truth), and the calibration 433x off its truth-started held-out error; from
+    the homographies refined on the images they end where the truth-started fits do."""
+    views, rec = _paper_views_at_1px(seed)
     gens = fit_generators(rec, CalibrationSettings())
     assert gens.accepted.all(), gens.report['joints']
+    assert (gens.rms < rec.sigma).all(), gens.report['joints']
     for G, kind in zip(gens.G, views.kinds):
         check_generator(G, kind, rtol=1e-8)
 
