@@ -94,7 +94,7 @@ def _serve(conn, out):
     import pybullet as pb
 
     from sim_bridge.obstacles import Obstacles
-    from sim_bridge.rendering import StereoRenderer
+    from sim_bridge.rendering import StereoRenderer, rgb_of
     from sim_bridge.rig import stereo_cameras
     from sim_bridge.robot_body import RobotBody
 
@@ -115,7 +115,7 @@ def _serve(conn, out):
                 if specs is not None:
                     obstacles.mirror(specs)
                 body.show(q)
-                image[...] = renderer.camera(1)[..., :3]
+                image[...] = rgb_of(renderer.camera(1))
                 conn.send(('ok', None))
             except Exception as exc:  # noqa: BLE001 - report to the parent and keep serving
                 conn.send(('error', repr(exc)))

@@ -299,14 +299,18 @@ class StereoArmWorld:
         self.body.show(self.control.q)
 
     def render(self) -> tuple[np.ndarray, np.ndarray]:
-        """The stereo pair (left, right) at the current state: each (H, W, 3) uint8 RGB, C-contiguous."""
+        """The stereo pair (left, right) at the current state: each (H, W, 3) uint8 RGB, C-contiguous.
+
+        A state rendered last time (the same configuration and obstacles) gives copies of those images
+        (:mod:`sim_bridge.rendering`).
+        """
         self._show('render')
         return self._renderer.pair(self.control.q, self.obstacles)
 
     def render_camera(self, k: int) -> np.ndarray:
         """One camera's image (k = 0 left, 1 right) at the current state: (H, W, 3) uint8 RGB."""
         self._show('render_camera')
-        return self._renderer.rgb(k)
+        return self._renderer.image(k, self.control.q, self.obstacles)
 
     def render_marker_masks(self) -> tuple[np.ndarray, np.ndarray]:
         """Which sphere marker each pixel shows: (left, right), each (H, W) int, marker index or -1.

@@ -6,6 +6,7 @@ import pytest
 
 from projective_servo.errors import InputError
 from projective_servo.resources import config_file
+from sim_bridge.rendering import rgb_of
 from sim_bridge.rig import RigSpec, intrinsics_from_physical, stereo_cameras
 from sim_bridge.scene import SceneError, load_scene, scene_from_dict
 from sim_bridge.world import PRISMATIC, REVOLUTE, StereoArmWorld
@@ -286,13 +287,51 @@ def test_scene_errors_name_the_field(tmp_path):
 
 
 def test_parallel_rendering_matches_serial(world):
-    q = world.task('depth')[0]
-    world.set_joint_positions(q)
-    serial = world.render()
-    with StereoArmWorld(render=True, parallel=True, start=q) as par:
-        for _ in range(2):
+    configurations = world.task('depth')
+    serial = []
+    for q in configurations:
+        world.set_joint_positions(q)
+        serial.append(world.render())
+    with StereoArmWorld(render=True, parallel=True, start=configurations[0]) as par:
+        for i in (0, 1, 0):     # the helper renders each anew (a configuration changed in between)
+            par.set_joint_positions(configurations[i])
             pair = par.render()
-            assert np.array_equal(pair[0], serial[0]) and np.array_equal(pair[1], serial[1])
+            assert np.array_equal(pair[0], serial[i][0]) and np.array_equal(pair[1], serial[i][1])
+        assert par._renderer.renders == 6 and par._renderer.reused == 0
+
+
+def test_a_state_rendered_again_gives_the_same_pixels_without_rendering(world):
+    renderer = world._renderer
+    q = world.task('depth')[1]
+    world.set_joint_positions(q)
+    first = world.render()
+    renders, reused = renderer.renders, renderer.reused
+    world.command_velocity(np.zeros(world.n_joints))
+    world.step()                                    # standing still: the same configuration
+    again = world.render()
+    single = world.render_camera(1)
+    assert (renderer.renders, renderer.reused) == (renders, reused + 3)
+    fresh = renderer.rgb(0), renderer.rgb(1)       # rendered now, serially, nothing kept
+    for k in range(2):
+        assert np.array_equal(again[k], first[k]) and np.array_equal(again[k], fresh[k])
+    assert np.array_equal(single, fresh[1])
+    again[0][:] = 0                                 # a caller's change does not reach the kept image
+    assert np.array_equal(world.render()[0], fresh[0])
+    handle = world.add_box([0.05, 0.05, 0.05], world.marker_positions()[0])
+    boxed = world.render()                          # an obstacle changed: rendered anew
+    assert renderer.renders == renders + 2 and not np.array_equal(boxed[0], fresh[0])
+    world.remove_body(handle)
+    world.command_velocity(np.full(world.n_joints, 0.1))
+    world.step()                                    # moved: rendered anew
+    moved = world.render()
+    assert renderer.renders == renders + 4 and not np.array_equal(moved[0], fresh[0])
+    world.command_velocity(np.zeros(world.n_joints))
+
+
+def test_rgb_of_is_the_first_three_channels():
+    rgba = np.random.default_rng(3).integers(0, 256, size=(5, 7, 4), dtype=np.uint8)
+    rgb = rgb_of(rgba)
+    assert rgb.shape == (5, 7, 3) and rgb.flags['C_CONTIGUOUS'] and np.array_equal(rgb, rgba[..., :3])
 
 
 def test_occluding_box_hides_a_marker_in_both_renderers(world):
