@@ -434,6 +434,9 @@ class StereoArmSimNode(Node):
                 self._pub_features.publish(features)
 
     def destroy_node(self):
+        rendered, reused = self.world.render_counts
+        self.get_logger().info(f'{self.frames_published} frames published; {rendered} images rendered, '
+                               f'{reused} given again unchanged (the arm standing still)')
         self.world.close()
         return super().destroy_node()
 

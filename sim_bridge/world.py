@@ -312,6 +312,11 @@ class StereoArmWorld:
         self._show('render_camera')
         return self._renderer.image(k, self.control.q, self.obstacles)
 
+    @property
+    def render_counts(self) -> tuple[int, int]:
+        """(images rendered, images given again from the last render of the same state) so far."""
+        return (self._renderer.renders, self._renderer.reused) if self._renderer is not None else (0, 0)
+
     def render_marker_masks(self) -> tuple[np.ndarray, np.ndarray]:
         """Which sphere marker each pixel shows: (left, right), each (H, W) int, marker index or -1.
 

@@ -297,7 +297,7 @@ def test_parallel_rendering_matches_serial(world):
             par.set_joint_positions(configurations[i])
             pair = par.render()
             assert np.array_equal(pair[0], serial[i][0]) and np.array_equal(pair[1], serial[i][1])
-        assert par._renderer.renders == 6 and par._renderer.reused == 0
+        assert par.render_counts == (6, 0)
 
 
 def test_a_state_rendered_again_gives_the_same_pixels_without_rendering(world):
@@ -305,12 +305,12 @@ def test_a_state_rendered_again_gives_the_same_pixels_without_rendering(world):
     q = world.task('depth')[1]
     world.set_joint_positions(q)
     first = world.render()
-    renders, reused = renderer.renders, renderer.reused
+    renders, reused = world.render_counts
     world.command_velocity(np.zeros(world.n_joints))
     world.step()                                    # standing still: the same configuration
     again = world.render()
     single = world.render_camera(1)
-    assert (renderer.renders, renderer.reused) == (renders, reused + 3)
+    assert world.render_counts == (renders, reused + 3)
     fresh = renderer.rgb(0), renderer.rgb(1)       # rendered now, serially, nothing kept
     for k in range(2):
         assert np.array_equal(again[k], first[k]) and np.array_equal(again[k], fresh[k])
@@ -319,12 +319,12 @@ def test_a_state_rendered_again_gives_the_same_pixels_without_rendering(world):
     assert np.array_equal(world.render()[0], fresh[0])
     handle = world.add_box([0.05, 0.05, 0.05], world.marker_positions()[0])
     boxed = world.render()                          # an obstacle changed: rendered anew
-    assert renderer.renders == renders + 2 and not np.array_equal(boxed[0], fresh[0])
+    assert world.render_counts[0] == renders + 2 and not np.array_equal(boxed[0], fresh[0])
     world.remove_body(handle)
     world.command_velocity(np.full(world.n_joints, 0.1))
     world.step()                                    # moved: rendered anew
     moved = world.render()
-    assert renderer.renders == renders + 4 and not np.array_equal(moved[0], fresh[0])
+    assert world.render_counts[0] == renders + 4 and not np.array_equal(moved[0], fresh[0])
     world.command_velocity(np.zeros(world.n_joints))
 
 
