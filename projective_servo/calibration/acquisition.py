@@ -29,7 +29,9 @@ the one after it (the frames' period and phase from their stamps): the motion no
 the frames' delivery (rendering, tracking, transport: about 0.1 s a pose). A frame counts only when
 it was exposed before that start and the joint readings at its stamp are within ``position_tol``
 of the pose (a controller that started early is caught, not averaged in); should the start come
-before any frame of the pose, the pose is asked for again without overlap.
+before any frame of the pose, the pose is asked for again without overlap, and settles only on joint
+readings stamped from the frame that saw the start on (the arm has left by then: older readings, still
+queued when the readings lag the frames, show it at the pose and would let the frames of its way back in).
 
 and fails with a message naming the pose when a pose takes longer than ``pose_timeout``. Given a
 :class:`~projective_servo.calibration.trials.TrialPlan`, the poses come from it and each view is
@@ -139,6 +141,7 @@ class Acquisition(MeasuredViews):
         self.ids: np.ndarray | None = None
         self._settled_count = 0
         self._settled_stamp: float = -np.inf
+        self._settle_after: float = -np.inf     # readings stamped earlier do not settle a pose (asked again)
         self._pose_start = now
         self._current = _View()
         self._last_q: np.ndarray | None = None
@@ -195,6 +198,8 @@ class Acquisition(MeasuredViews):
             self._fail(self._timeout_message())
             return
         if self.phase == 'moving':
+            if stamp < self._settle_after:
+                return                          # taken before the arm left the pose asked for again
             still = (velocity is None or len(velocity) != len(q)
                      or np.all(np.abs(velocity) <= self.settings.velocity_tol))
             at_target = np.all(np.abs(q - self.target) <= self.settings.position_tol)
@@ -260,6 +265,7 @@ class Acquisition(MeasuredViews):
                 else:                               # no frame in time: this pose again, without overlap
                     self._early_index, self.start_stamp, self.start_from = None, None, None
                     self._no_overlap = True
+                    self._settle_after = stamp      # the arm may be on its way: settle on later readings
                     self.phase = 'moving'
                     self._settled_count = 0
                     self._last_q = None

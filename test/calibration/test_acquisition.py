@@ -211,3 +211,51 @@ def test_with_overlap_a_needless_return_is_never_asked_for():
     obs = acq.observations()
     np.testing.assert_allclose(obs.q, expected, atol=2e-3)
     np.testing.assert_allclose(obs.left[:, 0] - [0, 1], 100.0 * obs.q, atol=0.2)     # each view shows its pose
+
+
+def _lagging_readings(joint_lag: float, lost: int):
+    """Three poses on the simulator's joint controller, the joint readings handled ``joint_lag`` s after the
+    frames of the same stamp (a calibrator whose executor takes one joint state per wait while five arrive
+    per frame, under load), every ``lost``-th frame lost; each frame shows the arm's angle at its stamp."""
+    from projective_servo.robot import trial_move_duration
+    from sim_bridge.joint_control import JointController
+    control = JointController(['a', 'b'], [-5.0, -5.0], [5.0, 5.0], [2.0, 2.0], 400.0)
+    poses = np.array([[0.0, 0.0], [0.4, 0.0], [-0.4, 0.0], [0.0, 0.0]])
+    acq = Acquisition(JOINTS, [0.0, 0.0], poses, AcquisitionSettings(frames_per_pose=1, settle_samples=2,
+                                                                     mean_error_px=0.0, overlap=True), 0.0)
+    events, sent, tick = [], 0, 0
+    while not acq.done and control.time < 30.0:
+        if acq.command_serial != sent:
+            sent = acq.command_serial
+            start = acq.start_stamp
+            q_from = control.q if start is None else acq.start_from
+            d = trial_move_duration(acq.command - q_from, np.array([2.0, 2.0]), np.array([5.0, 5.0]))
+            control.command_trajectory([(d, list(acq.command), [0.0, 0.0])], start_time=start)
+        control.advance(4)
+        tick += 1
+        t, q = round(control.time, 6), control.q.copy()
+        events.append((t + joint_lag, 1, 'joints', t, q, control.velocity.copy()))
+        if tick % 5 == 0 and (tick // 5) % lost:
+            pts = np.tile(q[:1] * 100.0, (5, 2)) + np.arange(10).reshape(5, 2)
+            events.append((t, 0, 'frame', t, StereoFeatures(t, np.arange(5), pts, pts + 100), None))
+        events.sort(key=lambda e: (e[0], e[1]))
+        while events and events[0][0] <= t + 1e-9:
+            _, _, kind, stamp, value, velocity = events.pop(0)
+            if kind == 'joints':
+                acq.on_joint_state(value, velocity, stamp, t)
+            else:
+                acq.on_features(value, stamp, t)
+    return acq
+
+
+def test_a_pose_asked_for_again_settles_on_readings_after_the_frame_that_asked_not_on_older_ones():
+    """With overlap the next pose starts just after the frames this one needs; when none of them counted in
+    time, the pose is asked for again. The arm has meanwhile left for the next pose: joint readings older
+    than the frame that saw it (still queued when the joint readings lag the frames) say it stands at the pose,
+    and must not settle it, or the frames of the arm on its way are averaged into the view."""
+    for lag, lost in ((0.0, 3), (0.06, 3), (0.06, 4), (0.03, 3)):
+        acq = _lagging_readings(lag, lost)
+        assert acq.phase == 'done', acq.error
+        obs = acq.observations()
+        np.testing.assert_allclose(obs.q[:, 0], [0.0, 0.4, -0.4, 0.0], atol=2e-3)
+        np.testing.assert_allclose(obs.left[:, 0, 0], 100.0 * obs.q[:, 0], atol=0.2)   # each view shows its pose
