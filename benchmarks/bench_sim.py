@@ -1,7 +1,8 @@
 """Simulator throughput: rendering and publishing 768 x 576 stereo pairs per wall-clock second.
 
-Measures (medians over many frames, this machine):
-  * world.render() alone, serial and with the parallel right-camera helper;
+Measures (medians over many frames, this machine), for the PUMA and the KUKA scenes:
+  * world.render() alone, serial and with the parallel right-camera helper, the arm moving; and with the
+    arm standing still (the images kept from the last render of the same state, sim_bridge.rendering);
   * the node's whole frame (step + render + image messages + publishing clock, joint states,
     ground truth and both images) with a subscriber in another process receiving the images.
 Writes the 'sim' section of BENCHMARKS.md.
@@ -42,11 +43,16 @@ print(count[0], flush=True)
 '''
 
 
-def _world_render(parallel: bool, frames: int) -> list:
+SCENES = (('PUMA', 'scene_puma.yaml'), ('KUKA iiwa', 'scene_kuka.yaml'))
+
+
+def _world_render(scene: str, parallel: bool, frames: int, still: bool = False) -> list:
     from sim_bridge.world import StereoArmWorld
-    with StereoArmWorld(render=True, parallel=parallel) as world:
-        start, goal = world.task('paper')
-        world.command_velocity((goal - start) / (frames * world.frame_period))
+    with StereoArmWorld(str(config_file(scene)), render=True, parallel=parallel) as world:
+        start, goal = world.task(world.scene.tasks[0].name)
+        world.set_joint_positions(start)
+        if not still:
+            world.command_velocity((goal - start) / (frames * world.frame_period))
         world.render()  # warm-up (the helper starts)
         times = []
         for _ in range(frames):
@@ -57,7 +63,7 @@ def _world_render(parallel: bool, frames: int) -> list:
     return times
 
 
-def _node_frames(frames: int) -> tuple[list, int]:
+def _node_frames(scene: str, frames: int) -> tuple[list, int]:
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
@@ -73,8 +79,12 @@ def _node_frames(frames: int) -> tuple[list, int]:
                             stdout=subprocess.PIPE, text=True)
     context = Context()
     rclpy.init(context=context, domain_id=domain)
-    node = StereoArmSimNode(context=context, parameter_overrides=[Parameter('real_time_factor', value=0.0)])
+    node = StereoArmSimNode(context=context, parameter_overrides=[Parameter('real_time_factor', value=0.0),
+                                                                  Parameter('scene', value=str(config_file(scene)))])
     node.destroy_timer(node._timer)  # drive the frames by hand
+    world = node.world
+    start, goal = world.task(world.scene.tasks[0].name)
+    world.command_velocity((goal - start) / ((frames + 2) * world.frame_period))   # moving: every frame rendered
     try:
         deadline = time.monotonic() + 15
         while node._pub_left.get_subscription_count() == 0 and time.monotonic() < deadline:
@@ -108,22 +118,28 @@ def main(argv=None) -> int:
     os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(config_file('fastdds_profile.xml')))
     os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='bench_sim_log'))
     load_before = os.getloadavg()[0]
-    serial = _world_render(False, args.frames)
-    parallel = _world_render(True, args.frames)
-    node, received = _node_frames(args.frames)
+    lines = ['| scene | what | median ms | p90 ms | pairs per wall second (median) |', '|---|---|---|---|---|']
+    received = []
+    for name, scene in SCENES:
+        node, got = _node_frames(scene, args.frames)
+        received.append(f'{got} of {args.frames + 1} ({name})')
+        rows = [('world.render(), serial (both cameras in one process)', _world_render(scene, False, args.frames)),
+                ('world.render(), parallel (right camera in a helper process)',
+                 _world_render(scene, True, args.frames)),
+                ('world.render(), parallel, the arm standing still (images kept from the last render)',
+                 _world_render(scene, True, args.frames, still=True)),
+                ('node frame: step + render + publish (clock, joint states, ground truth, 2 images)', node)]
+        for what, t in rows:
+            t = np.asarray(t) * 1e3
+            lines.append(f'| {name} | {what} | {np.median(t):.1f} | {np.percentile(t, 90):.1f} | '
+                         f'{1e3 / np.median(t):.1f} |')
     load_after = os.getloadavg()[0]
-    rows = [('world.render(), serial (both cameras in one process)', serial),
-            ('world.render(), parallel (right camera in a helper process)', parallel),
-            ('node frame: step + render + publish (clock, joint states, ground truth, 2 images)', node)]
-    lines = ['| what | median ms | p90 ms | pairs per wall second (median) |', '|---|---|---|---|']
-    for name, t in rows:
-        t = np.asarray(t) * 1e3
-        lines.append(f'| {name} | {np.median(t):.1f} | {np.percentile(t, 90):.1f} | {1e3 / np.median(t):.1f} |')
     body = '\n'.join(lines) + (
-        f'\n\n768 x 576 rgb8 pairs of the PUMA scene (config/scene_puma.yaml), TinyRenderer, {args.frames} frames each. '
-        f'A subscriber in another process received {received} left images of the {args.frames + 1} published '
-        f'in the node run. Load average (1 min) {load_before:.1f} before, {load_after:.1f} after, on 2 cores: the '
-        'parallel helper only helps when a second core is free. Target: >= 20 pairs per wall second.')
+        f'\n\n768 x 576 rgb8 pairs of config/scene_puma.yaml and config/scene_kuka.yaml (their first tasks, start '
+        f'to goal), TinyRenderer, {args.frames} frames each; the node frames with the arm moving. A subscriber in '
+        f'another process received {", ".join(received)} left images published in the node runs. Load average '
+        f'(1 min) {load_before:.1f} before, {load_after:.1f} after, on 2 cores: the parallel helper only helps when '
+        'a second core is free. Target: >= 20 pairs per wall second.')
     print(body)
     from benchmarks.report import write_section
     write_section('sim', 'Simulator: stereo pairs per second', body, command=f'python benchmarks/bench_sim.py --frames {args.frames}')
