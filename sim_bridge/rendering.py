@@ -90,8 +90,11 @@ class StereoRenderer:
         if self._worker is not None:
             try:
                 self._worker.request(q, obstacles.specs, obstacles.version)
-                left = self.rgb(0)
-                pair = left, self._worker.result()
+                try:
+                    left = self.rgb(0)
+                finally:    # the helper's answer is taken even if the left render failed: a later
+                    right = self._worker.result()   # result() must not read this one (a stale image)
+                pair = left, right
             except RuntimeError as exc:  # the helper died: go on rendering serially
                 warnings.warn(f'render helper failed ({exc}); rendering both cameras in this process',
                               stacklevel=3)

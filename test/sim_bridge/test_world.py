@@ -300,6 +300,35 @@ def test_parallel_rendering_matches_serial(world):
         assert par.render_counts == (6, 0)
 
 
+def test_a_failed_left_render_leaves_no_stale_right_image_behind(world):
+    import pybullet as pb
+    a, b = world.task('depth')
+    serial = []
+    for q in (a, b):
+        world.set_joint_positions(q)
+        serial.append(world.render())
+    with StereoArmWorld(render=True, parallel=True, start=a) as par:
+        renderer = par._renderer
+        real = renderer.camera
+
+        def left_fails(k, segmentation=False):
+            if k == 0:
+                raise pb.error('the left render failed')
+            return real(k, segmentation)
+
+        renderer.camera = left_fails
+        with pytest.raises(pb.error):
+            par.render()
+        renderer.camera = real
+        for i in (1, 0):    # the helper's answer to the failed frame was taken: each image is of its state
+            par.set_joint_positions((a, b)[i])
+            left, right = par.render()
+            assert np.array_equal(left, serial[i][0]) and np.array_equal(right, serial[i][1])
+            # and no answer is left unread (a result() reading an older answer copies whatever the helper's
+            # shared image holds then: the previous frame's when the helper runs late, under load)
+            assert not renderer._worker._conn.poll(0.3)
+
+
 def test_a_state_rendered_again_gives_the_same_pixels_without_rendering(world):
     renderer = world._renderer
     q = world.task('depth')[1]
