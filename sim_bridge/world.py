@@ -302,7 +302,8 @@ class StereoArmWorld:
         """The stereo pair (left, right) at the current state: each (H, W, 3) uint8 RGB, C-contiguous.
 
         A state rendered last time (the same configuration and obstacles) gives copies of those images
-        (:mod:`sim_bridge.rendering`).
+        (:mod:`sim_bridge.rendering`): bodies are added and moved through :meth:`add_box` and
+        :meth:`move_body`, not in PyBullet behind the world's back.
         """
         self._show('render')
         return self._renderer.pair(self.control.q, self.obstacles)

@@ -10,7 +10,6 @@
 Ground truth (true projections, segmentation masks) is used only here, to judge the tracker.
 """
 import numpy as np
-import pybullet as pb
 import pytest
 import yaml
 
@@ -100,20 +99,17 @@ def test_trajectory_accuracy_no_swaps(world, trajectory_frames):
 
 @pytest.fixture
 def occluder(world):
-    """A grey box in the world (removed afterwards); returns a function moving it."""
-    client = world._client
-    shape = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[0.012, 0.012, 0.012], rgbaColor=[0.3, 0.3, 0.3, 1],
-                                 physicsClientId=client)
-    body = pb.createMultiBody(baseMass=0, baseVisualShapeIndex=shape, basePosition=[5, 5, 5],
-                              physicsClientId=client)
+    """A grey box in the world (removed afterwards, through the world's obstacles: what a render depends
+    on, sim_bridge.rendering); returns a function moving it."""
+    box = world.add_box([0.012, 0.012, 0.012], [5, 5, 5], rgba=(0.3, 0.3, 0.3, 1))
 
     def move(position):
-        pb.resetBasePositionAndOrientation(body, list(map(float, position)), [0, 0, 0, 1], physicsClientId=client)
+        world.move_body(box, list(map(float, position)))
 
     try:
         yield move
     finally:
-        pb.removeBody(body, physicsClientId=client)
+        world.remove_body(box)
 
 
 def test_occluded_markers_are_nan_and_reacquired(world, occluder):
