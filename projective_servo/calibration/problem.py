@@ -29,7 +29,8 @@ class CalibrationSettings:
     ----------
     accept_sigma : float
         A joint's per-joint fit is accepted when its RMS is below ``accept_sigma`` times the
-        noise level estimated from the epipolar residuals.
+        noise level estimated from the epipolar residuals; its starts are tried until a fit ends
+        below half that.
     directions : int
         Axis directions tried for a joint whose per-joint fit was not accepted.
     robust : bool
