@@ -7,7 +7,9 @@ commands sent, and the servo reads the joints at once. Each delivered frame is o
 :meth:`~projective_servo.servo.ServoController.step` with the joint values at the frame's exposure
 and those predicted for when its command acts, as the servo node does; the command acts
 ``actuation_delay`` s after it is sent (transport, the controller's cycle) and is held (a forward
-velocity controller) until the next one acts. Features are the world's ideal ones (its true
+velocity controller) until the next one acts; with ``command_period`` the arm takes commands only
+every so often, the newest that has arrived (a command buffer of depth 1, as ``sim_node``'s: a
+command superseded before it is taken never acts). Features are the world's ideal ones (its true
 projections plus Gaussian noise), so the loop is deterministic for a seeded rng.
 """
 from __future__ import annotations
@@ -38,9 +40,10 @@ class DelayedRun:
 
     @property
     def errors(self) -> np.ndarray:
-        """(F, 4 k) the error stacks of the frames over the first frame's marker set."""
-        size = len(self.outputs[0].error)
-        return np.array([o.error for o in self.outputs if len(o.error) == size])
+        """(F, 4 k) the error stacks of the frames as measured (what the cameras saw, not the compensated
+        prediction: doc/live_loop.md) over the first frame's marker set."""
+        size = len(self.outputs[0].measured_error)
+        return np.array([o.measured_error for o in self.outputs if len(o.measured_error) == size])
 
     def overshoot(self) -> float:
         """The largest joint overshoot, a fraction of the joint's travel (doc/live_loop.md)."""
@@ -61,7 +64,7 @@ class DelayedRun:
 def run_delayed(world, model, task: str, image_delay: float, rng, sigma: float = 0.5, goal_frames: int = 10,
                 joint_rate: float = 100.0, tick: float = 0.005, max_time: float = 10.0,
                 compensate: bool = True, actuation_delay: float = 0.0, predict_effect: bool = True,
-                **settings) -> DelayedRun:
+                command_period: float = 0.0, **settings) -> DelayedRun:
     """Servo ``world`` (StereoArmWorld) from the start of ``task`` to its goal with delayed frames.
 
     Parameters
@@ -78,6 +81,9 @@ def run_delayed(world, model, task: str, image_delay: float, rng, sigma: float =
     predict_effect : bool
         Give the servo the joint values predicted for when its command acts (the node does); with
         False the compensation moves the features only to the newest joint reading.
+    command_period : float
+        The arm takes the newest command that has arrived every ``command_period`` s (0: every
+        integration tick, so every command acts in turn).
     settings
         More :class:`~projective_servo.servo.ServoConfig` settings; the world's velocity and position
         limits are used unless given.
@@ -99,11 +105,15 @@ def run_delayed(world, model, task: str, image_delay: float, rng, sigma: float =
     commands: list = []           # (time it acts, command)
     outputs: list = []
     times, qs = [], []
-    next_frame, next_joints = t0, t0
+    next_frame, next_joints, next_take = t0, t0, t0
     while world.time - t0 < max_time:
         t, q = world.time, world.joint_positions()
-        while commands and commands[0][0] <= t + 1e-9:
-            world.command_velocity(commands.pop(0)[1])
+        if t >= next_take - 1e-9:
+            arrived = [c for c in commands if c[0] <= t + 1e-9]
+            if arrived:                 # the newest: those before it are superseded
+                world.command_velocity(arrived[-1][1])
+                del commands[:len(arrived)]
+            next_take += command_period
         if t >= next_joints - 1e-9:
             joints.add_joint_state(t, q, world.joint_velocities())
             next_joints += 1.0 / joint_rate

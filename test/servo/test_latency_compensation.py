@@ -106,3 +106,18 @@ def test_a_command_acting_late_is_predicted_from_the_commands_in_flight(world, m
     old = run_delayed(world, model, TASK, DELAY, np.random.default_rng(seed), actuation_delay=ACTUATION,
                       predict_effect=False, **limits)
     assert old.final.state == ServoState.HALTED_DIVERGED and old.past_zero() > 50
+
+
+@pytest.mark.parametrize('seed', [1, 2, 3])
+def test_commands_superseded_before_they_act_do_not_spoil_the_prediction(world, model, seed):
+    """The predictor lets every command act in turn; an arm that takes only the newest command every 0.1 s
+    (sim_node's depth-1 command buffer behind its renderings) never applies every other one. The loop still
+    converges without running past zero, with a few growths of the measured |e| at most (0-2 seen), and
+    overshoots at most 3 % of a joint's travel more than the synchronous loop (doc/latency_compensation.md)."""
+    limits = live_motion_limits()
+    synchronous = run_delayed(world, model, TASK, 0.0, np.random.default_rng(seed), **limits)
+    taken = run_delayed(world, model, TASK, DELAY, np.random.default_rng(seed), actuation_delay=0.06,
+                        command_period=0.1, **limits)
+    assert taken.final.state == ServoState.CONVERGED
+    assert taken.past_zero() <= 1.0 and taken.growths() <= 3
+    assert taken.overshoot() <= synchronous.overshoot() + 0.03
