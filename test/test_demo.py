@@ -46,6 +46,7 @@ def test_demo_calibrates_teaches_and_converges(ros_domain, tmp_path, mode, sigma
     # how the servo moved, against the taught configuration, beside the synchronous study (doc/live_loop.md)
     loop = summary['loop']
     assert loop['goal_configuration'].startswith('given') and loop['settling_s'] > 0
+    assert loop['error_stack'].startswith('measured')          # the servo's ~/measured_error, recorded
     assert len(loop['overshoot']) == len(summary['joints']) and loop['deviation_px'] > 0
     assert summary['synchronous']['state'] == 'converged' and summary['synchronous']['deviation_px'] > 0
     stages = summary['latency_by_stage_ms']

@@ -25,8 +25,9 @@ Services
     ``~/pause`` (std_srvs/SetBool: true pauses, false resumes from the measured state).
 
 A ros2_control forward controller holds the last command forever, so the node publishes explicit
-zeros whenever it stops, pauses, converges, halts or loses its inputs; a watchdog timer halts it
-(and publishes zeros once) when frames or joint states stop arriving. Input ages are measured on
+zeros whenever it stops, pauses, converges, halts or loses its inputs; a watchdog timer (on the
+steady clock, so that it runs on when a simulated clock stops) halts it (and publishes zeros once)
+when frames or joint states stop arriving. Input ages are measured on
 this node's clock at reception (simulated time with ``use_sim_time``, so that a simulator slowed
 down by a loaded machine does not look like a stopped camera), never from header stamps (which may
 come from another machine's clock); on simulated time a clock that stops advancing for
@@ -74,6 +75,7 @@ from dataclasses import dataclass
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -190,7 +192,9 @@ class ServoNode(Node):
         self.create_service(Trigger, topics.SERVO_START, self._on_start)
         self.create_service(Trigger, topics.SERVO_STOP, self._on_stop)
         self.create_service(SetBool, topics.SERVO_PAUSE, self._on_pause)
-        self.create_timer(self.settings.watchdog_period, self._on_watchdog)
+        # on the steady clock: a timer on simulated time would stop with /clock, and the stopped clock go unnoticed
+        self.create_timer(self.settings.watchdog_period, self._on_watchdog,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         path = self.settings.model_path
         if path:

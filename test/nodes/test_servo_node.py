@@ -401,6 +401,49 @@ def test_stale_frames_halt_once_with_zeros(make_rig):
     assert len(rig.commands) == n + 1
 
 
+def test_on_simulated_time_ages_are_the_clocks_and_a_stopped_clock_halts(make_rig):
+    """use_sim_time: a simulator slowed down (its /clock at a fifth of real time) is not a stopped camera:
+    frames missing for longer than input_timeout of wall time do not halt while the simulated time they
+    are measured on stays within it; once the simulated time passes it, the servo halts. A /clock that
+    stops advancing halts the servo too (the ages on it would never grow)."""
+    from rosgraph_msgs.msg import Clock
+    rig = make_rig(overrides=[('use_sim_time', True)])
+    clock_pub = rig.io.create_publisher(Clock, '/clock', 10)
+
+    def clock_at(t):
+        clock_pub.publish(Clock(clock=sec_to_stamp(t)))
+        assert spin_until(rig.executor, lambda: abs(rig.servo.get_clock().now().nanoseconds * 1e-9 - t) < 1e-6, 5.0)
+
+    clock_at(100.0)
+    start_on(rig, 'translate')
+    assert rig.cycle() == 'running'
+    t, wall = 100.0, time.monotonic()
+    while time.monotonic() - wall < INPUT_TIMEOUT + 0.5:        # wall time past the timeout, sim time not
+        t += 0.01
+        clock_at(t)
+        rig.publish_joints()
+        rig.spin(0.05)
+    assert rig.servo.controller.state == ServoState.RUNNING, rig.servo.controller.message
+    assert t - 100.0 < INPUT_TIMEOUT
+    clock_at(100.0 + INPUT_TIMEOUT + 0.1)
+    rig.publish_joints()
+    rig.spin(0.2)
+    rig.sync()
+    assert rig.status()['state'] == 'halted_stale_input' and 'feature frames' in rig.status()['message']
+    assert not rig.commands[-1].any()
+    # restarted, then /clock stops: halted on the wall clock, after max(CLOCK_STALL, input_timeout)
+    assert rig.call('start').success
+    assert rig.cycle() == 'running'
+    clock_at(100.0 + INPUT_TIMEOUT + 0.2)                      # its last advance
+    stopped = time.monotonic()
+    while rig.servo.controller.state == ServoState.RUNNING and time.monotonic() - stopped < INPUT_TIMEOUT + 5.0:
+        rig.spin(0.05)
+    rig.sync()
+    assert time.monotonic() - stopped >= INPUT_TIMEOUT
+    assert rig.status()['state'] == 'halted_stale_input' and 'has not advanced' in rig.status()['message']
+    assert not rig.commands[-1].any()
+
+
 def test_stale_joint_states_halt(make_rig):
     rig = make_rig()
     start_on(rig, 'translate')
