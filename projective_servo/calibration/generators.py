@@ -37,6 +37,11 @@ from .reconstruction import Reconstruction
 
 __all__ = ['Generators', 'fit_generators', 'jordan_frames']
 
+#: starts of a joint's per-joint fit tried after its first accepted fit when none ends at the noise level: as many as
+#: the multi-angle protocol's four trial views per joint give in all (two homographies each and their means, in
+#: both Jordan frames: 20), so that its fits and the paper protocol's try every start as before
+EXTRA_STARTS = 19
+
 
 @dataclass(frozen=True, eq=False)
 class Generators:
@@ -238,7 +243,11 @@ def _fit_one_joint(rec: Reconstruction, k: int, threshold: float):
 
     The starts are tried until a fit ends at the noise level (half the acceptance ``threshold``): one accepted
     but above the noise may be a local minimum the next start avoids (bench_calibration's analytic scene, paper
-    protocol, 1 px, seed 14: joint 5 at 1.46 px from its first start, 0.59 px from its second)."""
+    protocol, 1 px, seed 14: joint 5 at 1.46 px from its first start, 0.59 px from its second). Views whose fit
+    cannot quite reach the noise estimate (the continuous sweep's joint readings interpolated at the image
+    stamps, 1.05 times it on the prismatic arm; a real arm's unmodelled errors) would try every start (68 for a
+    sweep's 16 views: 25 s of a 26 s calibration): at most ``EXTRA_STARTS`` more are tried after the first
+    accepted fit (``accepted_at`` in the report: its number)."""
     views_ = rec.views
     name, kind = views_.names[k], views_.kinds[k]
     views = np.flatnonzero(views_.single[:, k])
@@ -251,17 +260,19 @@ def _fit_one_joint(rec: Reconstruction, k: int, threshold: float):
     fit_right = views_.obs.right[fit_views][:, rec.known0]
     fit_dq = views_.dq[fit_views, k]
     best = (None, np.inf)
-    tried = 0
+    tried, accepted_at = 0, None
     for H0 in (H for G0 in candidates for H in jordan_frames(G0, kind)):
         tried += 1
         G, rms, _ = _fit_joint(H0, kind, fit_dq, rec.M0[rec.known0], rec.P_left, rec.P_right, fit_left, fit_right,
                                max_nfev=400)
         if G is not None and rms < best[1]:
             best = (G, rms)
-        if best[1] < threshold / 2:
+        if best[1] < threshold and accepted_at is None:
+            accepted_at = tried
+        if best[1] < threshold / 2 or (accepted_at is not None and tried - accepted_at >= EXTRA_STARTS):
             break
     report = {'joint': name, 'accepted': bool(best[1] < threshold),
-              'rms_px': float(best[1]) if np.isfinite(best[1]) else None, 'starts': tried}
+              'rms_px': float(best[1]) if np.isfinite(best[1]) else None, 'starts': tried, 'accepted_at': accepted_at}
     return best[0], best[1], report
 
 

@@ -108,6 +108,26 @@ def test_every_generator_of_a_noisy_one_motion_acquisition_reaches_the_noise(see
         check_generator(G, kind, rtol=1e-8)
 
 
+def test_starts_after_the_first_accepted_fit_are_limited_when_none_reaches_the_noise():
+    """Eight trial views per joint (36 starts: two homographies each and their means, in both Jordan frames) at
+    0.5 px, the noise level taken as half its estimate: every joint is still accepted (below 2 x that) but no fit
+    ends below it, so without the limit every start of every joint was tried (68 per joint on the prismatic arm's
+    continuous sweep: 25 s of a 26 s calibration)."""
+    from dataclasses import replace
+
+    from projective_servo.calibration import trial_poses
+    from projective_servo.calibration.generators import EXTRA_STARTS
+    scene = puma_scene('paper')
+    fractions = (-1.0, -0.75, -0.5, -0.25, 0.25, 0.5, 0.75, 1.0)
+    obs = scene.observations(trial_poses(scene.zero_reference, scene.kinds, scene.amplitudes, fractions), 0.5,
+                             np.random.default_rng(0))
+    rec = reconstruct(Views.of(obs), CalibrationSettings(), np.random.default_rng(0))
+    joints = fit_generators(replace(rec, sigma=rec.sigma / 2), CalibrationSettings()).report['joints']
+    assert all(j['accepted'] and j['rms_px'] >= rec.sigma / 2 for j in joints), joints
+    for j in joints:            # the limit is what stopped them: 36 starts were there
+        assert j['starts'] == j['accepted_at'] + EXTRA_STARTS < 36, j
+
+
 def test_an_adjustment_stopped_on_its_evaluation_limit_near_the_noise_is_carried_on():
     """At 1 px a one-motion start could need more than max_nfev evaluations: stopped there, it looked like a
     local minimum (bench_calibration's sim row, seed 19: 0.912 px against 0.844 px from the truth, every other
