@@ -8,7 +8,7 @@ phase, and writes ``DIR/report.md`` with PNG figures beside it and ``DIR/summary
 
 * ``fig2_features.png``: feature trajectories in both images, initial and goal positions (Fig. 2);
 * ``fig4_joints.png``: the joint-space trajectory (Fig. 4);
-* ``fig5_error.png``: image error components and norm, log axis (Fig. 5);
+* ``fig5_error.png``: image error components and norm, log axis (Fig. 5), of the stacks the loop figures use;
 * ``calibration_residuals.png``: reprojection RMS per view of the re-run calibration;
 * ``latency.png``: command latency histograms: header stamp -> command received, and feature
   frame received -> command received.
@@ -153,23 +153,31 @@ def _fig_joints(phase, out: Path) -> str | None:
     return _save(fig, out, 'fig4_joints.png')
 
 
+def error_series(phase):
+    """(times s from the first, components (E, width) NaN-padded, norms px, which stack) of Fig. 5: the stacks
+    the loop figures are taken on (:attr:`~projective_servo.bag.servoing.ServoPhase.loop_errors`: as measured
+    when recorded; with the latency compensation the stack the law used is its prediction), by receive time."""
+    track, which = phase.loop_errors
+    width = max((len(e) for e in track.values), default=0)
+    comps = np.full((len(track), width), np.nan)
+    for k, e in enumerate(track.values):
+        comps[k, :len(e)] = e
+    norms = np.array([float(np.linalg.norm(e)) if len(e) else np.nan for e in track.values])
+    return (track.log_times - track.log_times[0]) * 1e-9 if len(track) else np.zeros(0), comps, norms, which
+
+
 def _fig_error(phase, out: Path) -> str | None:
-    if len(phase.errors) == 0:
+    t, comps, norms, which = error_series(phase)
+    if len(t) == 0:
         return None
     plt = _plt()
-    width = max(len(e) for e in phase.errors.values)
-    comps = np.full((len(phase.errors), width), np.nan)
-    for k, e in enumerate(phase.errors.values):
-        comps[k, :len(e)] = e
-    t = phase.error_times - phase.error_times[0]
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.4), sharex=True)
     a1.plot(t, comps, lw=0.9)
     a1.set_ylabel('error components (px)')
-    a1.set_title('Image error s - s* (per marker u_l, v_l, u_r, v_r)')
+    a1.set_title(f'Image error s - s* (per marker u_l, v_l, u_r, v_r), {which.split(" (")[0]}')
     a1.grid(alpha=0.3)
-    norm = np.where(phase.error_norm > 0, phase.error_norm, np.nan)
-    a2.semilogy(t, norm, 'k')
-    _label(a2, 'time since servo start (s)', '|s - s*| (px)', which='both')
+    a2.semilogy(t, np.where(norms > 0, norms, np.nan), 'k')
+    _label(a2, 'time since servo start (s, receipt)', '|s - s*| (px)', which='both')
     return _save(fig, out, 'fig5_error.png')
 
 

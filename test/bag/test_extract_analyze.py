@@ -266,6 +266,13 @@ def test_the_loop_figures_are_taken_on_the_measured_error_when_recorded():
     quality, _ = phase_quality(older, servo_phase(older), 2.0, q_goal=[0.2])
     assert quality.growths >= 4
     assert loop_figures(older, servo_phase(older), [0.2], 2.0)['loop']['error_stack'].endswith('(/servo/error)')
+    # Fig. 5 plots the same stacks
+    from projective_servo.commands.analyze import error_series
+    t, comps, norms, which = error_series(phase)
+    assert which.startswith('measured') and comps.shape == (20, len(phase.measured_errors.values[0]))
+    np.testing.assert_allclose(norms, [np.linalg.norm(e) for e in phase.measured_errors.values])
+    assert not np.allclose(norms, [np.linalg.norm(e) for e in phase.errors.values])
+    assert error_series(servo_phase(older))[3].endswith('(/servo/error)')
 
 
 @pytest.mark.parametrize('frames', [0, -1, 2.5, True])
