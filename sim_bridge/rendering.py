@@ -73,9 +73,9 @@ class StereoRenderer:
     def image(self, k: int, q, obstacles) -> np.ndarray:
         """RGB image of camera k with the arm at ``q`` (already shown) and ``obstacles``; kept for reuse."""
         key = _key(q, obstacles)
-        if self._kept[k][0] == key:
-            self.reused += 1
-            return self._kept[k][1].copy()
+        kept = self._reuse(key, (k,))
+        if kept is not None:
+            return kept[0]
         image = self.rgb(k)
         self._keep(k, key, image)
         return image
@@ -83,9 +83,9 @@ class StereoRenderer:
     def pair(self, q, obstacles) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) RGB images; the helper (if any) renders the right one at ``q`` with ``obstacles``."""
         key = _key(q, obstacles)
-        if self._kept[0][0] == key and self._kept[1][0] == key:
-            self.reused += 2
-            return self._kept[0][1].copy(), self._kept[1][1].copy()
+        kept = self._reuse(key, (0, 1))
+        if kept is not None:
+            return kept
         pair = None
         if self._worker is not None:
             try:
@@ -105,6 +105,14 @@ class StereoRenderer:
         for k in range(2):
             self._keep(k, key, pair[k])
         return pair
+
+    def _reuse(self, key, cameras) -> tuple | None:
+        """Copies of the images of ``cameras`` kept from a render at ``key`` (counted as reused), or None
+        (nothing counted) unless each of them was kept at ``key``."""
+        if any(self._kept[k][0] != key for k in cameras):
+            return None
+        self.reused += len(cameras)
+        return tuple(self._kept[k][1].copy() for k in cameras)
 
     def _keep(self, k: int, key, image: np.ndarray) -> None:
         self.renders += 1
