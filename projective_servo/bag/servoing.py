@@ -18,7 +18,7 @@ from .extract import IMAGE_TOPICS as TOPICS_IMAGES
 from .extract import TOPICS, CommandTrack, FeatureTrack, JointTrack, RunData
 
 __all__ = ['GOAL_CAPTURED', 'STAGES', 'WALL_CLOCK_AGREEMENT_S', 'ServoPhase', 'capture_log_times', 'goal_configuration',
-           'phase_errors', 'phase_quality', 'servo_phase', 'servo_window', 'stage_latencies']
+           'phase_errors', 'phase_quality', 'servo_phase', 'servo_window', 'stack_norms', 'stage_latencies']
 
 #: header stamps within this many seconds of their receive times are on the recorder's (wall) clock
 WALL_CLOCK_AGREEMENT_S = 10.0
@@ -98,7 +98,7 @@ class ServoPhase:
     commands : CommandTrack  velocity commands in the window (see :func:`servo_window`)
     errors : CommandTrack  ``/servo/error`` stacks in the window (may be empty): as the law used them
         (with the latency compensation, predicted for when the command acts)
-    error_norm : ndarray (E,)  Euclidean norm of each error stack (px)
+    error_norm : ndarray (E,)  Euclidean norm of each error stack (px, :func:`stack_norms`)
     error_times : ndarray (E,)  their stamps (s)
     initial : StereoFeatures  first frame of the window
     goal : StereoFeatures or None  the goal (published, or frame minus error), if it can be known
@@ -144,9 +144,19 @@ class ServoPhase:
     def loop_errors(self) -> tuple[CommandTrack, str]:
         """(the stacks the live-loop figures are taken on, which they are): as measured when recorded (what
         the cameras saw; the compensated stack is the servo's prediction), else as the law used them."""
-        if len(self.measured_errors):
-            return self.measured_errors, f'measured ({TOPICS["servo_measured_error"]})'
-        return self.errors, f'as the law used it ({TOPICS["servo_error"]})'
+        return _loop_stack(self.measured_errors, self.errors)
+
+
+def _loop_stack(measured: CommandTrack, errors: CommandTrack) -> tuple[CommandTrack, str]:
+    """(``measured`` if it has stacks, else ``errors``; which of the two): see :attr:`ServoPhase.loop_errors`."""
+    if len(measured):
+        return measured, f'measured ({TOPICS["servo_measured_error"]})'
+    return errors, f'as the law used it ({TOPICS["servo_error"]})'
+
+
+def stack_norms(track: CommandTrack) -> np.ndarray:
+    """(E,) Euclidean norm (px) of each error stack of ``track``; NaN for an empty stack (no marker seen)."""
+    return np.array([float(np.linalg.norm(e)) if len(e) else np.nan for e in track.values])
 
 
 def servo_window(run: RunData) -> tuple[int, int]:
@@ -250,7 +260,7 @@ def servo_phase(run: RunData) -> ServoPhase:
         joints = JointTrack(run.joints.stamps[jm], run.joints.log_times[jm], run.joints.names,
                             run.joints.position[jm], run.joints.velocity[jm])
     errors, measured = (_window(track, start, end) for track in (run.servo_errors, run.servo_measured_errors))
-    norms = np.array([float(np.linalg.norm(e)) if len(e) else np.nan for e in errors.values])
+    norms = stack_norms(errors)
     statuses = [s for s in run.status.get(TOPICS['servo_status'], []) if start <= s[0] <= end]
     final_state = statuses[-1][3].get('state', statuses[-1][2]) if statuses else ''
     # the goal: published on ~/goal_features, else the frame an error was computed on minus it
@@ -264,7 +274,7 @@ def servo_phase(run: RunData) -> ServoPhase:
             used = _used_markers(s[3])
             if used:
                 break
-        first = (measured if len(measured) else errors)     # the measured stack is the frame's own
+        first, _which = _loop_stack(measured, errors)       # the measured stack is the frame's own
         before = np.nonzero(run.features.log_times <= first.log_times[0])[0]
         if used and len(before) and len(first.values[0]) == 4 * len(used):
             frame = run.features.frame(before[-1]).select(used)

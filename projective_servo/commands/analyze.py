@@ -157,13 +157,14 @@ def error_series(phase):
     """(times s from the first, components (E, width) NaN-padded, norms px, which stack) of Fig. 5: the stacks
     the loop figures are taken on (:attr:`~projective_servo.bag.servoing.ServoPhase.loop_errors`: as measured
     when recorded; with the latency compensation the stack the law used is its prediction), by receive time."""
+    from ..bag.servoing import stack_norms
     track, which = phase.loop_errors
     width = max((len(e) for e in track.values), default=0)
     comps = np.full((len(track), width), np.nan)
     for k, e in enumerate(track.values):
         comps[k, :len(e)] = e
-    norms = np.array([float(np.linalg.norm(e)) if len(e) else np.nan for e in track.values])
-    return (track.log_times - track.log_times[0]) * 1e-9 if len(track) else np.zeros(0), comps, norms, which
+    t = (track.log_times - track.log_times[0]) * 1e-9 if len(track) else np.zeros(0)
+    return t, comps, stack_norms(track), which
 
 
 def _fig_error(phase, out: Path) -> str | None:
@@ -410,10 +411,11 @@ def _servo_section(run, out, summary, lines, log, caveat, q_goal=None, tolerance
         log(f'analyze: {exc}{caveat}')
         return
     duration = (phase.end_ns - phase.start_ns) * 1e-9
+    _t, _comps, norms, which = error_series(phase)      # the stacks of Fig. 5 and the loop figures
     servo = {'commands': len(phase.commands), 'frames': len(phase.features), 'duration_s': duration,
              'final_state': phase.final_state, 'goal_source': phase.goal_source,
-             'error_initial_px': float(phase.error_norm[0]) if len(phase.error_norm) else None,
-             'error_final_px': float(phase.error_norm[-1]) if len(phase.error_norm) else None}
+             'error_initial_px': float(norms[0]) if len(norms) else None,
+             'error_final_px': float(norms[-1]) if len(norms) else None, 'error_stack': which}
     stamp_lat, frame_lat = _latency_stats(phase.stamp_latencies_ms), _latency_stats(phase.latencies_ms)
     if stamp_lat is not None:
         stamp_lat.update(clock=phase.stamp_clock, definition=STAMP_LATENCY_LABEL)
@@ -438,7 +440,8 @@ def _servo_section(run, out, summary, lines, log, caveat, q_goal=None, tolerance
     lines.append(f'{servo["commands"]} velocity commands over {duration:.2f} s, {servo["frames"]} feature '
                  f'frames; final state: {phase.final_state or "not recorded"}.')
     if servo['error_initial_px'] is not None:
-        lines.append(f'Image error norm {servo["error_initial_px"]:.2f} px -> {servo["error_final_px"]:.3f} px.')
+        lines.append(f'Image error norm, {which}: {servo["error_initial_px"]:.2f} px -> '
+                     f'{servo["error_final_px"]:.3f} px.')
     if stamp_lat is not None:
         lines.append(f'Command latency, {STAMP_LATENCY_LABEL} (stamps placed on the recorder\'s clock: '
                      f'{phase.stamp_clock}): median {stamp_lat["median"]:.1f} ms, p99 {stamp_lat["p99"]:.1f} ms.')

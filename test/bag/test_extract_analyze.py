@@ -275,6 +275,26 @@ def test_the_loop_figures_are_taken_on_the_measured_error_when_recorded():
     assert error_series(servo_phase(older))[3].endswith('(/servo/error)')
 
 
+def test_the_summary_error_norms_are_those_of_the_figures(tmp_path):
+    """summary.json's initial and final error norms (and the report's line) are of the stacks Fig. 5 and the
+    loop figures are taken on: the measured ones when recorded, not the compensated prediction."""
+    from projective_servo.commands.analyze import _servo_section
+    for measured in (True, False):
+        run = _compensated_run(measured)
+        phase = servo_phase(run)
+        stacks = phase.measured_errors if measured else phase.errors
+        summary, lines = {}, []
+        _servo_section(run, tmp_path, summary, lines, lambda _msg: None, '', q_goal=[0.2], tolerance_px=2.0)
+        servo = summary['servo']
+        assert servo['error_initial_px'] == pytest.approx(np.linalg.norm(stacks.values[0]))
+        assert servo['error_final_px'] == pytest.approx(np.linalg.norm(stacks.values[-1]))
+        assert servo['error_stack'] == servo['loop']['error_stack']
+        assert servo['error_stack'].endswith('(/servo/measured_error)' if measured else '(/servo/error)')
+        assert any(line.startswith(f'Image error norm, {servo["error_stack"]}: ') for line in lines)
+        if measured:    # the compensated (published) final stack is 1.6 times the measured one
+            assert servo['error_final_px'] == pytest.approx(np.linalg.norm(phase.errors.values[-1]) / 1.6)
+
+
 @pytest.mark.parametrize('frames', [0, -1, 2.5, True])
 def test_frames_per_pose_must_be_a_whole_number_of_frames(recorded, frames):
     from projective_servo.errors import InputError
