@@ -44,6 +44,10 @@ class CalibrationSettings:
     max_frames : int
         Candidate rig frames tried (best score first) until the bundle adjustment ends near the
         noise level.
+    first_frame_score : float
+        The frame of all the generators is adjusted first when its score is at most this many times
+        the optimum's expected RMS; above it, every candidate frame is scored first and the
+        best-scored one is adjusted first (:mod:`.refinement`).
     min_revolute : int
         Revolute joints the upgrade uses at least: the accepted ones, completed by the
         best-fitting others.
@@ -69,6 +73,7 @@ class CalibrationSettings:
     continue_nfev: int = 1000
     score_nfev: int = 8
     max_frames: int = 8
+    first_frame_score: float = 15.0
     min_revolute: int = 3
     outlier_px: float = 3.0
     restarts: int = 6

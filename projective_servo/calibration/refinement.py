@@ -7,6 +7,13 @@ is tried, then the others are prepared (stages 3-4) and tried in the order of th
 every frame stops above the noise, it restarts from seeded jittered copies of the best-scored start
 (a one-revolute-joint chain's start is so loosely determined that last-bit rounding could decide
 the basin).
+
+The other frames are scored before the first adjustment when the first frame's score is above
+``first_frame_score`` (15) times the optimum's expected RMS. Over bench_calibration's 240
+calibrations (2026-12-25), each of the 27 first frames whose adjustment ended above the noise
+(mostly the paper's one view per joint at 1 px; 3-12 s of soft-L1 and least-squares runs each, on
+a loaded machine) scored above 16x, and 32 of the 213 that reached the noise did (scoring the
+other 30 frames of 7 views costs about 0.7 s).
 """
 from __future__ import annotations
 
@@ -68,12 +75,19 @@ def adjust(rec: Reconstruction, start: Start, settings: CalibrationSettings) -> 
     if settings.robust:
         sub, info_r = bundle_adjust(sub, dq, left, right, loss='soft_l1', f_scale=max(3 * rec.sigma, 0.1),
                                     max_nfev=settings.max_nfev)
-    sub, info = bundle_adjust(sub, dq, left, right, max_nfev=settings.max_nfev)
-    sub = back(sub).with_unit_prismatic()                  # the start's scale and origin
+    sub, info = _least_squares(rec, sub, back, recon, settings.max_nfev)
     stage = {'name': 'bundle', 'rms_px': info['rms'], 'robust_rms_px': info_r['rms'] if info_r else None,
              'nfev': info['nfev'] + (info_r['nfev'] if info_r else 0), 'seconds': time.perf_counter() - t0}
     rec.views.say(f'bundle adjustment: {info["rms"]:.3f} px')
     return Attempt(sub, info, recon, list(start.stages) + [stage])
+
+
+def _least_squares(rec: Reconstruction, sub: RigState, back, recon: np.ndarray, max_nfev: int):
+    """The least-squares run from ``sub`` (in the solver's gauge, ``back`` the map to the start's) over the
+    markers ``recon``: (its optimum in the start's scale and origin, :func:`.bundle.bundle_adjust`'s info)."""
+    left, right = (x[:, recon] for x in rec.views.only(recon))
+    sub, info = bundle_adjust(sub, rec.views.dq, left, right, max_nfev=max_nfev)
+    return back(sub).with_unit_prismatic(), info
 
 
 def continued(rec: Reconstruction, attempt: Attempt, settings: CalibrationSettings) -> Attempt:
@@ -88,17 +102,15 @@ def continued(rec: Reconstruction, attempt: Attempt, settings: CalibrationSettin
     if attempt.info['status'] != 0 or settings.continue_nfev <= 0:
         return attempt
     t0 = time.perf_counter()
-    left, right = (x[:, attempt.recon] for x in rec.views.only(attempt.recon))
     sub, back = _conditioned(attempt.state)
-    sub, info = bundle_adjust(sub, rec.views.dq, left, right, max_nfev=settings.continue_nfev)
+    state, info = _least_squares(rec, sub, back, attempt.recon, settings.continue_nfev)
     if not info['rms'] < attempt.info['rms']:
         return attempt
     rec.views.say(f'bundle adjustment carried on from its evaluation limit: {attempt.info["rms"]:.3f} -> '
                   f'{info["rms"]:.3f} px')
     stage = dict(attempt.stages[-1], rms_px=info['rms'], nfev=attempt.stages[-1]['nfev'] + info['nfev'],
                  continued_nfev=info['nfev'], seconds=attempt.stages[-1]['seconds'] + time.perf_counter() - t0)
-    return replace(attempt, state=back(sub).with_unit_prismatic(), info=info,
-                   stages=list(attempt.stages[:-1]) + [stage])
+    return replace(attempt, state=state, info=info, stages=list(attempt.stages[:-1]) + [stage])
 
 
 def expected_rms(rec: Reconstruction) -> float:
@@ -142,6 +154,11 @@ def best_adjustment(rec: Reconstruction, gens: Generators, frames: FrameCandidat
         near = not good(attempt) and attempt.info['rms'] <= 2.0 * expected
         return continued(rec, attempt, settings) if near else attempt
 
+    if frames.pending and scored[0].rms > settings.first_frame_score * expected:
+        say(f'the frame of all the generators scores {scored[0].rms:.3f} px (expected {expected:.3f} px): '
+            'scoring the other frames first')
+        frames = score_remaining(rec, gens, frames, settings)
+        scored = frames.scored
     first = scored[0]
     best = attempt_from(prepare(first))
     tried = [first]

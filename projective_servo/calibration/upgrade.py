@@ -18,7 +18,7 @@ represents the arm exactly, which is all the later bundle adjustment needs.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -170,6 +170,7 @@ def metric_upgrade(generators, kinds, planar_tol=0.08) -> UpgradeResult:
         plane /= np.linalg.norm(plane)
         return UpgradeResult(affine_frame(plane), plane, np.zeros(0), False)
     candidates = [(plane, False)]
+    flat = False
     if len(G) > 1 and s[-2] < planar_tol * s[0]:
         # a second small singular value: the axes may all be parallel. Search the pencil of the
         # two smallest directions for the plane that leaves the rotation blocks similar to skew
@@ -178,6 +179,9 @@ def metric_upgrade(generators, kinds, planar_tol=0.08) -> UpgradeResult:
         ts = np.linspace(0, np.pi, 73)
         vals = [_w_residual(rev, np.cos(t) * n1 + np.sin(t) * n2) for t in ts]
         t0 = ts[int(np.argmin(vals))]
+        # every plane of the pencil as good as the best (exactly parallel axes): the plane at infinity is not
+        # determined, whichever of them the skewness below keeps by its last digits
+        flat = max(vals) <= 10 * max(min(vals), 1e-15)
         res = minimize_scalar(lambda t: _w_residual(rev, np.cos(t) * n1 + np.sin(t) * n2),
                               bounds=(t0 - 0.05, t0 + 0.05), method='bounded', options={'xatol': 1e-8})
         t = res.x if res.fun <= min(vals) else t0
@@ -193,7 +197,7 @@ def metric_upgrade(generators, kinds, planar_tol=0.08) -> UpgradeResult:
             best = (score, UpgradeResult(H, pl / np.linalg.norm(pl), skew, bool(pencil or ambiguous_w)))
     if best is None:
         raise CalibrationError('metric upgrade failed: no positive definite W solves A W + W A^T = 0')
-    return best[1]
+    return replace(best[1], planar=True) if flat else best[1]
 
 
 def _skewness(rev, H):

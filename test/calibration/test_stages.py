@@ -128,6 +128,40 @@ def test_starts_after_the_first_accepted_fit_are_limited_when_none_reaches_the_n
         assert j['starts'] == j['accepted_at'] + EXTRA_STARTS < 36, j
 
 
+def test_a_first_frame_scored_far_above_the_noise_waits_for_the_others_to_be_scored(monkeypatch):
+    """Seed 0 of bench_calibration's analytic row at 1 px: the frame of all the generators scores 26.2 px (35x the
+    expected RMS), the best candidate 3.5 px. Adjusted first, the frame of all the generators ran to its evaluation
+    limit (8.3 px after 400 evaluations, 6 of the 9 s of the calibration) before the best-scored frame reached the
+    noise; now every frame is scored first, and the best-scored is the first adjusted and the one used."""
+    from projective_servo.calibration import refinement
+    views, _ = _paper_views_at_1px(0)
+    starts = []
+    adjust = refinement.adjust
+
+    def counted(rec, start, settings):
+        starts.append(start.stages[0]['rms_px'])
+        return adjust(rec, start, settings)
+    monkeypatch.setattr(refinement, 'adjust', counted)
+    result = calibrate(views.obs, rng=np.random.default_rng(0))
+    upgrade = next(s for s in result.stages if s['name'] == 'upgrade')
+    assert upgrade['candidates'] == 31                  # every pair of six joints' generators, and all of them
+    assert starts == [upgrade['rms_px']] and upgrade['rms_px'] < 4.0, starts
+    bundle = result.stages[-1]
+    assert bundle['frame_used'] == 1 and result.rms <= 1.2 * bundle['expected_rms_px'] + 0.01
+
+
+def test_a_first_frame_scored_near_the_noise_is_adjusted_before_the_others_are_scored():
+    """The multi-angle protocol at 0.5 px: the frame of all the generators scores within 15x the expected RMS and
+    leads to the noise; the 30 other frames are never scored."""
+    from projective_servo.calibration import trial_poses
+    scene = puma_scene('paper')
+    obs = scene.observations(trial_poses(scene.zero_reference, scene.kinds, scene.amplitudes, (-1.0, -0.5, 0.5, 1.0)),
+                             0.5, np.random.default_rng(0))
+    result = calibrate(obs, rng=np.random.default_rng(0))
+    upgrade = next(s for s in result.stages if s['name'] == 'upgrade')
+    assert upgrade['candidates'] == 1 and result.stages[-1]['frame_used'] == 1
+
+
 def test_an_adjustment_stopped_on_its_evaluation_limit_near_the_noise_is_carried_on():
     """At 1 px a one-motion start could need more than max_nfev evaluations: stopped there, it looked like a
     local minimum (bench_calibration's sim row, seed 19: 0.912 px against 0.844 px from the truth, every other
