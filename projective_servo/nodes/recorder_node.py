@@ -7,6 +7,10 @@ re-examined every ``discovery_period`` seconds so that topics appearing later ar
 A topic is subscribed once it has a publisher, with a QoS that matches all of its publishers (as
 ``ros2 bag record`` does); their offered profiles go into the bag's metadata.
 
+A message's log time is when the middleware received it (rmw's ``received_timestamp``, as ``ros2 bag
+record`` takes it), not when its callback ran; with ``use_sim_time`` it is this node's (simulated)
+clock at the callback.
+
 SIGINT / SIGTERM finish the bag (summary, index, ``metadata.yaml``). The queue never blocks the
 callbacks: a message that does not fit is dropped and counted. ``~/status``
 (diagnostic_msgs/DiagnosticStatus) reports messages, bytes and drops per topic and in total
@@ -192,8 +196,13 @@ class RecorderNode(Node):
                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
         put, clock = self.bag.put, self.get_clock()
 
-        def callback(data: bytes, topic=topic):
-            put(topic, data, clock.now().nanoseconds)
+        def callback(data: bytes, info: dict, topic=topic):
+            # the log time is when the middleware received the message, as rosbag2 records it, not when the
+            # executor got round to this callback: under load the callbacks run late, /clock's by a backlog of
+            # its messages, and the bag's latencies came out negative. On this node's clock instead with
+            # simulated time (the middleware's stamps are on the system clock) or when the middleware gives none
+            received = 0 if clock.ros_time_is_active else info.get('received_timestamp', 0)
+            put(topic, data, received if received > 0 else clock.now().nanoseconds)
 
         self._recording[topic] = self.create_subscription(msg_class, topic, callback, qos, raw=True)
         self.get_logger().info(f'recording {topic} [{msgtype}]')

@@ -132,6 +132,38 @@ def test_records_known_stream_exactly(ros_context, tmp_path):
     assert meta['message_count'] == 75 and meta['version'] == 9
 
 
+def test_a_message_is_logged_when_it_was_received_not_when_its_callback_ran(ros_context, tmp_path):
+    """Messages that wait 2 s for the recorder's executor (a loaded machine runs callbacks late) are logged at their
+    receipt by the middleware, as rosbag2 logs them: the demo's bag had /clock logged up to 0.6 s after the
+    commands that answered its frames (stamp -> command latency median -621 ms)."""
+    out = tmp_path / 'late'
+    recorder = RecorderNode(context=ros_context, parameter_overrides=[
+        Parameter('output', value=str(out)), Parameter('topics', value=['/chatter']),
+        Parameter('discovery_period', value=0.1)])
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(recorder)
+    talker = Node('late_talker', context=ros_context)
+    pub = talker.create_publisher(String, '/chatter', RELIABLE)
+    try:
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0, 15)
+        published = time.time_ns()
+        for k in range(5):
+            pub.publish(String(data=f'waiting {k}'))
+        time.sleep(2.0)                                      # the executor is busy elsewhere
+        spun = time.time_ns()
+        assert spin_until(ex, lambda: recorder.bag.stats().get('/chatter') is not None
+                          and recorder.bag.stats()['/chatter'].messages == 5, 10)
+    finally:
+        recorder.finish()
+        ex.shutdown()
+        recorder.destroy_node()
+        talker.destroy_node()
+    logged = np.array([m.log_time for m in BagReader(out).messages(['/chatter'])])
+    assert len(logged) == 5
+    assert (logged >= published - 10**8).all() and (logged < published + 10**9).all(), (logged - published) / 1e9
+    assert (logged < spun).all()
+
+
 def test_all_topics_picks_up_new_ones(ros_context, tmp_path):
     out = tmp_path / 'all'
     recorder = RecorderNode(context=ros_context, parameter_overrides=[
