@@ -5,8 +5,9 @@
    reprojection error after a few iterations of each joint's twist alone in it (generator-derived
    twists are too noisy to judge a frame by). The first candidate (from all the generators) is
    scored first and alone; the others (30 for six revolute joints, 2.4 of the 3.4 s of a 31-view
-   calibration) only when that score is far above the noise or the bundle adjustment from it does
-   not end near the noise (:func:`score_remaining`, called by stage 5).
+   calibration) only when the bundle adjustment from it does not end near the noise, or, with one
+   trial view per joint, when its score is far above the noise (:func:`score_remaining`, called by
+   stage 5).
 4. ``twists``: the joints not used, or badly represented in the frame, get their unit twist
    fitted alone (cameras and points held) from axis directions spread over the sphere, each with
    its axis point by linear least squares on the triangulated points, then local fits. Prismatic

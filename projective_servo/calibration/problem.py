@@ -45,9 +45,9 @@ class CalibrationSettings:
         Candidate rig frames tried (best score first) until the bundle adjustment ends near the
         noise level.
     first_frame_score : float
-        The frame of all the generators is adjusted first when its score is at most this many times
-        the optimum's expected RMS; above it, every candidate frame is scored first and the
-        best-scored one is adjusted first (:mod:`.refinement`).
+        With one trial view per joint, the frame of all the generators is adjusted first when its
+        score is at most this many times the optimum's expected RMS; above it, every candidate
+        frame is scored first and the best-scored one is adjusted first (:mod:`.refinement`).
     min_revolute : int
         Revolute joints the upgrade uses at least: the accepted ones, completed by the
         best-fitting others.

@@ -8,12 +8,15 @@ every frame stops above the noise, it restarts from seeded jittered copies of th
 (a one-revolute-joint chain's start is so loosely determined that last-bit rounding could decide
 the basin).
 
-The other frames are scored before the first adjustment when the first frame's score is above
-``first_frame_score`` (15) times the optimum's expected RMS. Over bench_calibration's 240
-calibrations (2026-12-25), each of the 27 first frames whose adjustment ended above the noise
-(mostly the paper's one view per joint at 1 px; 3-12 s of soft-L1 and least-squares runs each, on
-a loaded machine) scored above 16x, and 32 of the 213 that reached the noise did (scoring the
-other 30 frames of 7 views costs about 0.7 s).
+With one trial view per joint (the paper's protocol) the other frames are scored before the first
+adjustment when the first frame's score is above ``first_frame_score`` (15) times the optimum's
+expected RMS. Over bench_calibration's 120 calibrations of that protocol (2026-12-25), each of the
+24 first frames whose adjustment ended above the noise (at 1 px: 19 of 20 analytic seeds; 3-12 s
+of soft-L1 and least-squares runs each, on a loaded machine) scored above 16x, and 30 of the 96 that
+reached the noise did; scoring the other 30 frames of 7 views costs about 0.7 s. With more views
+per joint the first frame failed 3 times in 120 (multi-angle, 0.5 and 1 px) and scoring the others
+costs more (bench_calibration_scenes' continuous sweeps: 1-1.5 s more of 2-4 s), so there they are
+scored only after it failed.
 """
 from __future__ import annotations
 
@@ -154,7 +157,8 @@ def best_adjustment(rec: Reconstruction, gens: Generators, frames: FrameCandidat
         near = not good(attempt) and attempt.info['rms'] <= 2.0 * expected
         return continued(rec, attempt, settings) if near else attempt
 
-    if frames.pending and scored[0].rms > settings.first_frame_score * expected:
+    one_view_each = rec.views.single.sum(axis=0).max() <= 1
+    if one_view_each and frames.pending and scored[0].rms > settings.first_frame_score * expected:
         say(f'the frame of all the generators scores {scored[0].rms:.3f} px (expected {expected:.3f} px): '
             'scoring the other frames first')
         frames = score_remaining(rec, gens, frames, settings)
