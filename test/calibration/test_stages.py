@@ -150,16 +150,19 @@ def test_a_first_frame_scored_far_above_the_noise_waits_for_the_others_to_be_sco
     assert bundle['frame_used'] == 1 and result.rms <= 1.2 * bundle['expected_rms_px'] + 0.01
 
 
-def test_a_first_frame_scored_near_the_noise_is_adjusted_before_the_others_are_scored():
-    """The multi-angle protocol at 0.5 px: the frame of all the generators scores within 15x the expected RMS and
-    leads to the noise; the 30 other frames are never scored."""
+def test_with_several_views_per_joint_the_first_frame_is_adjusted_before_the_others_are_scored():
+    """The multi-angle protocol at 0.5 px, seed 7 of bench_calibration's analytic row: the frame of all the generators
+    scores 238x the expected RMS and still leads to the noise. With four views per joint the first frame is adjusted
+    whatever its score (scoring the 30 others first cost the continuous sweeps of 102-120 views 1-1.5 s each)."""
     from projective_servo.calibration import trial_poses
     scene = puma_scene('paper')
     obs = scene.observations(trial_poses(scene.zero_reference, scene.kinds, scene.amplitudes, (-1.0, -0.5, 0.5, 1.0)),
-                             0.5, np.random.default_rng(0))
-    result = calibrate(obs, rng=np.random.default_rng(0))
-    upgrade = next(s for s in result.stages if s['name'] == 'upgrade')
-    assert upgrade['candidates'] == 1 and result.stages[-1]['frame_used'] == 1
+                             0.5, np.random.default_rng(7))
+    result = calibrate(obs, rng=np.random.default_rng(7))
+    upgrade, bundle = next(s for s in result.stages if s['name'] == 'upgrade'), result.stages[-1]
+    assert upgrade['rms_px'] > CalibrationSettings().first_frame_score * bundle['expected_rms_px']
+    assert upgrade['candidates'] == 1 and bundle['frame_used'] == 1
+    assert result.rms <= 1.2 * bundle['expected_rms_px'] + 0.01
 
 
 def test_an_adjustment_stopped_on_its_evaluation_limit_near_the_noise_is_carried_on():
