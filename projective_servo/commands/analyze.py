@@ -400,7 +400,7 @@ def _calibration_section(obs, recorded, seed, out, summary, lines, log, caveat):
 
 
 def _servo_section(run, out, summary, lines, log, caveat, q_goal=None, tolerance_px=None, reference=None):
-    from ..bag.servoing import servo_phase
+    from ..bag.servoing import servo_phase, stack_norms
     lines.append('\n## Servoing\n')
     try:
         phase = servo_phase(run)
@@ -411,7 +411,8 @@ def _servo_section(run, out, summary, lines, log, caveat, q_goal=None, tolerance
         log(f'analyze: {exc}{caveat}')
         return
     duration = (phase.end_ns - phase.start_ns) * 1e-9
-    _t, _comps, norms, which = error_series(phase)      # the stacks of Fig. 5 and the loop figures
+    track, which = phase.loop_errors                    # the stacks of Fig. 5 and the loop figures
+    norms = stack_norms(track)
     servo = {'commands': len(phase.commands), 'frames': len(phase.features), 'duration_s': duration,
              'final_state': phase.final_state, 'goal_source': phase.goal_source,
              'error_initial_px': float(norms[0]) if len(norms) else None,
